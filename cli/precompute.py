@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import signal
 import sys
+import time
 
 import click
 
@@ -19,6 +21,19 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} TB"
 
 
+def parse_workers(ctx, param, value: str) -> int | str:
+    """``--workers``: ``auto`` or a positive integer."""
+    if value == "auto":
+        return value
+    try:
+        count = int(value)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise click.BadParameter(f"expected 'auto' or a positive integer, got {value!r}")
+    return count
+
+
 @click.command("precompute")
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False, exists=True),
               help="nuScenes-format dataroot (tables under DATAROOT/VERSION).")
@@ -33,58 +48,95 @@ def format_bytes(n: float) -> str:
 @click.option("--image-size", default=None, metavar="HxW",
               help="Resize + crop each camera frame to this training size first (e.g. 512x1408; docs/formats.md).")
 @click.option("--targets", "kinds", default="objects", show_default=True,
-              help="Comma-separated subset of objects,lidar,object-lidar (lidar kinds read the LiDAR files).")
-@click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Local worker processes.")
+              help="Comma-separated subset of objects,lidar,object-lidar (lidar kinds read the LiDAR files and "
+                   "also store the points projected into each camera).")
+@click.option("--no-maps", is_flag=True, help="Leave the dense maps out: geometry, box rows (and points) only.")
+@click.option("--workers", default="auto", show_default=True, callback=parse_workers,
+              help="Local worker processes, or auto (no more than the cores and the shards to compute).")
 @click.option("--dask-scheduler", default=None, metavar="ADDR",
               help="Run on a Dask distributed cluster (tcp://host:8786); needs depthlabels[dask].")
-@click.option("--block-size", type=click.IntRange(min=1), default=None,
-              help="Samples per task [default: about 8 tasks per worker, at most 32].")
+@click.option("--shard-size", type=click.IntRange(min=1), default=None,
+              help="Samples per shard, the unit of writing and resuming [default: 1024, docs/formats.md].")
 @click.option("--overwrite", is_flag=True, help="Replace an existing store made with another configuration.")
+@click.option("--force-unlock", is_flag=True, help="Break the store's writer lock whoever holds it.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary line.")
 @library_errors_exit_2
-def precompute(dataroot, version, split, out, preset, stride, output_size, image_size, kinds, workers,
-               dask_scheduler, block_size, overwrite, quiet) -> None:
+def precompute(dataroot, version, split, out, preset, stride, output_size, image_size, kinds, no_maps, workers,
+               dask_scheduler, shard_size, overwrite, force_unlock, quiet) -> None:
     """Precompute object-wise depth targets for every sample of a split into a zarr store.
 
-    A rerun resumes: samples already done are skipped. A store made with another
-    configuration is refused unless --overwrite.
+    A rerun resumes and repairs: done shards that read back intact are skipped, the others
+    recomputed. A store made with another configuration is refused unless --overwrite. One
+    run at a time writes a store (a lock file STORE.lock beside it).
     """
     from depthlabels.precompute import precompute as run
 
-    if dask_scheduler is not None and workers != 1:
+    if dask_scheduler is not None and workers not in ("auto", 1):
         raise click.BadParameter("give --workers or --dask-scheduler, not both", param_hint="--workers")
     config = config_from_options(preset, stride, output_size)
     size = parse_hw(image_size, "--image-size")
 
-    bar = _ProgressBar() if not quiet and sys.stderr.isatty() else None
+    bar = ProgressBar() if not quiet and sys.stderr.isatty() else None
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)  # unwind: workers killed, lock released
     try:
         summary = run(dataroot, version, out, split=split, config=config, image_size=size, targets=kinds,
-                      workers=workers, dask_scheduler=dask_scheduler, overwrite=overwrite, block_size=block_size,
-                      progress=bar)
+                      maps=not no_maps, workers=workers, dask_scheduler=dask_scheduler, overwrite=overwrite,
+                      force_unlock=force_unlock, shard_size=shard_size, progress=bar)
     finally:
+        signal.signal(signal.SIGTERM, previous)
         if bar is not None:
             bar.close()
     if not quiet:
+        repaired = f", {summary.repaired} damaged repaired" if summary.repaired else ""
         click.echo(
-            f"precompute: {summary.total} samples ({summary.written} written, {summary.skipped} already done) "
-            f"in {summary.seconds:.1f} s, {summary.samples_per_second:.1f} samples/s, "
+            f"precompute: {summary.total} samples ({summary.written} written, {summary.skipped} already done"
+            f"{repaired}) in {summary.seconds:.1f} s, {summary.samples_per_second:.1f} samples/s, "
             f"{format_bytes(summary.bytes_total)} ({format_bytes(summary.bytes_per_sample)}/sample) -> {summary.path}"
         )
 
 
-class _ProgressBar:
-    """A click progress bar on stderr, opened at the first report (when the work is known)."""
+def _exit_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
 
-    def __init__(self) -> None:
-        self._bar = None
+
+class ProgressBar:
+    """Progress on stderr: ``samples 1234/34000 (3.6%)  312.5 samples/s  ETA 1m45s``.
+
+    The rate is an exponential moving average of the rate between reports (half-life
+    ``halflife`` seconds), so the ETA neither jumps with one slow work unit nor trusts the
+    first seconds (start-up: worker processes, tables, compilation).
+    """
+
+    def __init__(self, halflife: float = 20.0, clock=time.monotonic) -> None:
+        self.halflife, self.clock = halflife, clock
+        self.rate: float | None = None
+        self._last: tuple[float, int] | None = None
+        self.text = ""
 
     def __call__(self, finished: int, todo: int) -> None:
-        if self._bar is None:
-            self._bar = click.progressbar(length=todo, label="samples", file=sys.stderr, show_pos=True, show_eta=True)
-            self._bar.__enter__()
-        self._bar.update(finished - self._bar.pos)
+        now = self.clock()
+        if self._last is not None and finished > self._last[1] and now > self._last[0]:
+            dt = now - self._last[0]
+            instant = (finished - self._last[1]) / dt
+            keep = 0.5 ** (dt / self.halflife)
+            self.rate = instant if self.rate is None else keep * self.rate + (1 - keep) * instant
+        if self._last is None or finished > self._last[1]:
+            self._last = (now, finished)
+        pct = 100.0 * finished / todo if todo else 100.0
+        rate = f"{self.rate:.1f} samples/s" if self.rate else "-- samples/s"
+        eta = _duration((todo - finished) / self.rate) if self.rate else "--"
+        self.text = f"samples {finished}/{todo} ({pct:.1f}%)  {rate}  ETA {eta}"
+        click.echo("\r" + self.text + "\033[K", nl=False, err=True)
 
     def close(self) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(None, None, None)
+        if self.text:
+            click.echo("", err=True)
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    if seconds >= 3600:
+        return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
+    if seconds >= 60:
+        return f"{seconds // 60}m{seconds % 60:02d}s"
+    return f"{seconds}s"

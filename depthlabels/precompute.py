@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import os
 import threading
 import time
@@ -34,6 +33,8 @@ __all__ = [
     "ImageResize",
     "plan_image_resize",
     "sample_targets",
+    "project_points",
+    "sample_record",
     "PrecomputeJob",
     "PrecomputeSummary",
     "precompute",
@@ -161,10 +162,83 @@ def sample_targets(
     )
 
 
+# -- one sample's record --------------------------------------------------------------------------
+def project_points(points: np.ndarray, lidar2img: np.ndarray, image_sizes: np.ndarray, depth_min: float,
+                   depth_max: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """LiDAR points seen by each camera: source pixels and depth.
+
+    Parameters
+    ----------
+    points : ndarray (P, 3+) float
+        LiDAR frame (m).
+    lidar2img : ndarray (C, 4, 4) float64
+        Source image frame.
+    image_sizes : ndarray (C, 2) int
+        Source (H, W) pixels.
+    depth_min, depth_max : float
+        Depth range kept (m), as the LiDAR targets use it.
+
+    Returns
+    -------
+    uv : list of C ndarrays (P_c, 2) float64
+        Pixels ``[u, v]`` inside ``[0, W) x [0, H)``.
+    depth : list of C ndarrays (P_c,) float64
+        Metres, within ``[depth_min, depth_max]``.
+    """
+    xyz1 = np.c_[np.asarray(points, dtype=np.float64)[:, :3], np.ones(len(points))]
+    uvs, depths = [], []
+    for cam, (h, w) in zip(lidar2img, image_sizes):
+        p = xyz1 @ cam[:3].T
+        d = p[:, 2]
+        ok = (d >= depth_min) & (d <= depth_max)
+        u, v = p[ok, 0] / d[ok], p[ok, 1] / d[ok]
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        uvs.append(np.c_[u[inside], v[inside]])
+        depths.append(d[ok][inside])
+    return uvs, depths
+
+
+def sample_record(job: "PrecomputeJob", sample, points: np.ndarray | None, spec):
+    """A store record of one reader sample: its targets (store frame) and its geometry (source frame)."""
+    from .store import SampleRecord, box_fields, box_rows, quantize_points
+
+    t = sample_targets(sample, job.config, image_size=job.image_size, targets=job.targets, points=points)
+    maps = {"depth": t.depth, "bins": t.bins}
+    if t.lidar_depth is not None:
+        maps["lidar_depth"] = t.lidar_depth
+    if t.object_lidar_depth is not None:
+        maps["object_lidar_depth"] = t.object_lidar_depth
+    gt = sample.gt
+    labels = gt.labels(job.classes)
+    pts = counts = None
+    if spec.has_points:
+        sizes = sample.image_sizes
+        if np.max(sizes) * spec.points_uv_scale >= 65536:
+            raise DatasetError(f"sample {sample.token!r}: a camera of {sizes.max()} px exceeds the store's "
+                               f"fixed-point range for projected points (scale {spec.points_uv_scale})")
+        uvs, depths = project_points(points, sample.lidar2img, sizes, job.config.depth_min, job.config.depth_max)
+        pts = quantize_points(np.concatenate(uvs), np.concatenate(depths), spec.points_uv_scale,
+                              spec.points_depth_scale)
+        counts = np.array([len(d) for d in depths], dtype=np.int64)
+    return SampleRecord(
+        maps={name: maps[name] for name in spec.image_arrays},
+        lidar2img=sample.lidar2img,
+        lidar2cam=np.stack([c.lidar2cam for c in sample.cameras]),
+        camera_size=sample.image_sizes,
+        lidar_pose=np.stack([sample.lidar.lidar2ego, sample.lidar.ego2global]),
+        timestamp=int(sample.timestamp),
+        boxes3d=np.c_[gt.boxes, gt.velocity],
+        box_fields=box_fields(labels, gt.num_lidar_pts, gt.num_radar_pts, gt.visibility),
+        boxes2d=box_rows(t.boxes2d, t.valid, t.box_depth, labels),
+        points=pts,
+        point_counts=counts,
+    )
+
+
 # -- the job ------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class PrecomputeJob:
-    """What every worker needs to fill its blocks (picklable, sent to processes / Dask workers).
+    """What every worker needs to fill its work units (picklable, sent to processes / Dask workers).
 
     ``dataroot`` and ``store`` are absolute paths that every worker must see.
     """
@@ -177,6 +251,7 @@ class PrecomputeJob:
     image_size: tuple[int, int] | None
     cameras: tuple[str, ...]
     classes: tuple[str, ...]
+    tokens_file: str = ""
     run_id: str = ""
 
 
@@ -185,10 +260,10 @@ _STATE_LOCK = threading.Lock()
 
 
 def _worker_state(job: PrecomputeJob) -> dict[str, Any]:
-    """This process's tables and store writer for ``job``'s run (a new run drops the last one's).
+    """This process's tables, store spec and tokens for ``job``'s run (a new run drops the last one's).
 
-    Dask workers live across runs: keying by ``run_id`` keeps a rerun from writing through a
-    writer opened on a store that was since replaced, and frees the previous run's tables.
+    Dask workers live across runs: keying by ``run_id`` keeps a rerun from writing with a spec
+    of a store that was since replaced, and frees the previous run's tables.
     """
     with _STATE_LOCK:
         if _STATE.get("run_id") != job.run_id or _STATE.get("pid") != os.getpid():
@@ -198,10 +273,12 @@ def _worker_state(job: PrecomputeJob) -> dict[str, Any]:
             from .data.nuscenes import NuScenesTables
 
             _STATE["tables"] = NuScenesTables(job.dataroot, job.version)
-        if "writer" not in _STATE:
-            from .store import TargetWriter
+        if "spec" not in _STATE:
+            from .store._reader import load_spec
+            from .store._layout import read_tokens
 
-            _STATE["writer"] = TargetWriter(job.store)
+            spec, _, n = load_spec(Path(job.store))
+            _STATE.update(spec=spec, n=n, tokens=read_tokens(Path(job.store), n))
         return _STATE
 
 
@@ -211,10 +288,7 @@ def _load(job: PrecomputeJob, tables, token: str):
     return load_sample(tables, token, classes=job.classes, min_points=None, cameras=job.cameras)
 
 
-def _compute_and_write(job: PrecomputeJob, index: int, token: str) -> int:
-    from .store import box_rows
-
-    state = _worker_state(job)
+def _record(job: PrecomputeJob, state: dict[str, Any], token: str):
     sample = _load(job, state["tables"], token)
     points = None
     if "lidar" in job.targets or "object-lidar" in job.targets:
@@ -224,23 +298,33 @@ def _compute_and_write(job: PrecomputeJob, index: int, token: str) -> int:
             points = load_points(sample.lidar.filename)
         except DatasetError as exc:
             raise DatasetError(f"sample {token!r}: {exc}") from None
-    t = sample_targets(sample, job.config, image_size=job.image_size, targets=job.targets, points=points)
-    arrays = {"depth": t.depth, "bins": t.bins}
-    if t.lidar_depth is not None:
-        arrays["lidar_depth"] = t.lidar_depth
-    if t.object_lidar_depth is not None:
-        arrays["object_lidar_depth"] = t.object_lidar_depth
-    lookup = {name: i for i, name in enumerate(job.classes)}
-    labels = np.array([lookup.get(str(n), -1) for n in sample.gt.detection_name], dtype=np.int64)
-    return state["writer"].write(index, arrays, box_rows(t.boxes2d, t.valid, t.box_depth, labels))
+    return sample_record(job, sample, points, state["spec"])
 
 
-def _run_block(job: PrecomputeJob, block: Sequence[tuple[int, str]]) -> tuple[int, int]:
-    """Compute and write the samples of one block; returns (samples written, bytes written)."""
-    nbytes = 0
-    for index, token in block:
-        nbytes += _compute_and_write(job, int(index), str(token))
-    return len(block), nbytes
+#: Test hook: called with each sample index just before it is computed (None in normal runs).
+_ON_COMPUTE: Callable[[int], None] | None = None
+
+
+def _run_unit(job: PrecomputeJob, shards: Sequence[int]) -> tuple[int, int]:
+    """Compute and write the shards of one work unit; returns (samples written, bytes written)."""
+    from .store import ShardWriter
+
+    state = _worker_state(job)
+    spec, n, tokens = state["spec"], state["n"], state["tokens"]
+    samples = nbytes = 0
+    for shard in shards:
+        writer = ShardWriter(Path(job.store), spec, n, int(shard))
+        try:
+            for index in range(writer.lo, writer.hi):
+                if _ON_COMPUTE is not None:
+                    _ON_COMPUTE(index)
+                writer.add(index, _record(job, state, tokens[index]))
+            nbytes += writer.commit()
+        except BaseException:
+            writer.abort()
+            raise
+        samples += writer.hi - writer.lo
+    return samples, nbytes
 
 
 # -- the driver ---------------------------------------------------------------------------------
@@ -254,35 +338,40 @@ class PrecomputeSummary:
     total : int
         Samples in the store.
     written : int
-        Samples computed and written by this run.
+        Samples computed and written by this run (whole shards: done samples of a redone shard count).
     skipped : int
-        Samples already done by an earlier run.
+        Samples already done by an earlier run (in shards this run did not touch).
+    repaired : int
+        Damaged samples found and recomputed.
     seconds : float
         Wall time of the run (tables loading included).
     bytes_total : int
         Bytes of the store on disk.
     bytes_per_sample : float
-        Bytes on disk of the per-sample arrays per done sample.
+        Bytes of the store's arrays per done sample.
     resumed : bool
         An existing store was continued.
+    workers : int
+        Local worker processes used (1 = this process; 0 with Dask).
+    shards : int
+        Shards computed by this run.
     """
 
     path: Path
     total: int
     written: int
     skipped: int
+    repaired: int
     seconds: float
     bytes_total: int
     bytes_per_sample: float
     resumed: bool
+    workers: int
+    shards: int
 
     @property
     def samples_per_second(self) -> float:
         return self.written / self.seconds if self.seconds > 0 else 0.0
-
-
-def _blocks(todo: np.ndarray, tokens: Sequence[str], size: int) -> list[list[tuple[int, str]]]:
-    return [[(int(i), tokens[int(i)]) for i in todo[s:s + size]] for s in range(0, len(todo), size)]
 
 
 def precompute(
@@ -294,13 +383,15 @@ def precompute(
     config: DepthConfig | None = None,
     image_size: Sequence[int] | None = None,
     targets: Iterable[str] | str = ("objects",),
-    workers: int = 1,
+    maps: bool = True,
+    workers: int | str = "auto",
     dask_scheduler: str | None = None,
     overwrite: bool = False,
-    block_size: int | None = None,
+    force_unlock: bool = False,
+    shard_size: int | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> PrecomputeSummary:
-    """Fill (or resume) a target store for every sample of a dataset split.
+    """Fill (or resume, or repair) a target store for every sample of a dataset split.
 
     Parameters
     ----------
@@ -317,19 +408,27 @@ def precompute(
         Training resolution: each camera frame is resized and cropped to it first
         (:func:`plan_image_resize`), e.g. (512, 1408).
     targets : iterable of str or "a,b"
-        Target kinds: ``objects`` (always), ``lidar``, ``object-lidar`` (these read the LiDAR files).
-    workers : int
-        Local worker processes (1 = this process).
+        Target kinds: ``objects`` (always), ``lidar``, ``object-lidar`` (these read the LiDAR files
+        and also store the points projected into each camera).
+    maps : bool
+        Store the dense maps (False: geometry, box rows and points only: ``--no-maps``).
+    workers : int or "auto"
+        Local worker processes (1 = this process); ``"auto"`` = no more than the cores and the
+        work units; an explicit count above either is capped (with a logged note).
     dask_scheduler : str, optional
-        Address of a Dask distributed scheduler (``tcp://host:8786``) to run the blocks on;
+        Address of a Dask distributed scheduler (``tcp://host:8786``) to run the work units on;
         needs the ``dask`` extra. The store and dataroot paths must be the same on every worker.
+        This process holds the writer lock; workers write only their own shards.
     overwrite : bool
-        Replace an existing store made with another configuration.
-    block_size : int, optional
-        Samples per task (default: about 8 tasks per worker, at most 32 samples).
+        Replace an existing store made with another configuration (or a format-1 store).
+    force_unlock : bool
+        Break the writer lock whoever holds it.
+    shard_size : int, optional
+        Samples per shard (default :data:`~depthlabels.store.DEFAULT_SHARD_SIZE`, at most N); the
+        unit of writing, resuming and repairing.
     progress : callable(finished, todo), optional
         Called with the samples this run has finished so far and the samples it has to do:
-        once before the first block (``finished = 0``), then after each block.
+        once before the first work unit (``finished = 0``), then after each.
 
     Returns
     -------
@@ -341,19 +440,22 @@ def precompute(
         A bad dataroot / table / sample (from the reader).
     StoreError
         ``out`` holds a store with another configuration (and ``overwrite`` is False), or
-        something that is not a target store.
+        something that is not a target store, or another run holds the writer lock.
     """
     from .data.categories import DETECTION_CLASSES
     from .data.nuscenes import NuScenesTables
-    from .store import StoreSpec, create_store, per_sample_bytes, store_bytes
+    from .store import DEFAULT_SHARD_SIZE, StoreSpec, WriterLock, create_store, per_sample_bytes, points_scales
+    from .store import round_rows, store_bytes
 
     start = time.perf_counter()
     config = config if config is not None else DepthConfig()
     kinds = parse_targets(targets)
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers: expected a positive integer, got {workers!r}")
-    if dask_scheduler is not None and workers != 1:
+    if workers != "auto" and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ConfigError(f"workers: expected a positive integer or 'auto', got {workers!r}")
+    if dask_scheduler is not None and workers not in ("auto", 1):
         raise ConfigError("workers and dask_scheduler: give one of them (Dask workers are set up on the cluster)")
+    if shard_size is not None and (isinstance(shard_size, bool) or not isinstance(shard_size, int) or shard_size < 1):
+        raise ConfigError(f"shard_size: expected a positive integer, got {shard_size!r}")
     size = None if image_size is None else tuple(int(v) for v in image_size)
     if size is not None and (len(size) != 2 or min(size) <= 0):
         raise ConfigError(f"image_size: expected positive (H, W), got {image_size!r}")
@@ -383,55 +485,80 @@ def precompute(
                       "cameras": {c.channel: plan_image_resize(s, size).to_dict()
                                   for c, s in zip(first.cameras, sizes)}}
     out_h, out_w, _, _ = config.output_shape(frame)
-    most = max(len(tables.sample_annotations(t)) for t in tokens)
+    if shard_size is None:  # resuming: the existing store's shard size; else the default
+        shard_size = _existing_shard_size(out) or DEFAULT_SHARD_SIZE
+    per_shard = min(int(shard_size), len(tokens))
+    annotations = np.array([len(tables.sample_annotations(t)) for t in tokens], dtype=np.int64)
+    shard_rows = np.add.reduceat(annotations, np.arange(0, len(tokens), per_shard))
+    uv_scale, depth_scale = points_scales(sizes, config.depth_max)
     spec = StoreSpec(
         config=config, cameras=job.cameras, image_size=frame, output_shape=(out_h, out_w), targets=kinds,
-        box_names=classes, box_rows=max(1, most * len(job.cameras)),
+        box_names=classes, shard_size=per_shard, box_rows_per_shard=round_rows(int(shard_rows.max())),
+        maps=bool(maps), points_uv_scale=uv_scale, points_depth_scale=depth_scale,
         dataset={"version": str(version), "split": _split_attr(split), "dataroot": str(dataroot)},
         image=image_info,
     )
-    state = create_store(out, spec, tokens, overwrite=overwrite)
-    with _STATE_LOCK:  # the serial path reuses this process's tables
-        _STATE.clear()
-        _STATE.update(run_id=job.run_id, pid=os.getpid(), tables=tables)
-    todo = np.flatnonzero(~state.done)
-    log.info("%s: %d samples, %d already done, %d to compute", out, len(tokens), len(tokens) - len(todo), len(todo))
-
-    parallel = dask_scheduler is not None or workers > 1
-    if block_size is None:
-        lanes = workers if dask_scheduler is None else 2
-        block_size = max(1, min(32, math.ceil(len(todo) / (8 * lanes)))) if parallel else 16
-    blocks = _blocks(todo, tokens, int(block_size))
-    finished = 0
-
-    def report(n: int) -> None:
-        nonlocal finished
-        finished += n
-        if progress is not None:
-            progress(finished, len(todo))
-
-    report(0)
-    try:
-        if not blocks:
-            pass
-        elif dask_scheduler is not None:
-            _run_dask(job, blocks, dask_scheduler, report)
-        elif workers > 1:
-            _run_pool(job, blocks, workers, report)
-        else:
-            for block in blocks:
-                report(_run_block(job, block)[0])
-    finally:
-        with _STATE_LOCK:
+    with WriterLock(out, force_unlock=force_unlock):
+        state = create_store(out, spec, tokens, overwrite=overwrite)
+        with _STATE_LOCK:  # the serial path reuses this process's tables
             _STATE.clear()
+            _STATE.update(run_id=job.run_id, pid=os.getpid(), tables=tables)
+        units = [[int(s)] for s in state.todo_shards]
+        todo = sum(min(per_shard, len(tokens) - s[0] * per_shard) for s in units)
+        log.info("%s: %d samples in %d shard(s), %d already done, %d to compute", out, len(tokens),
+                 spec.num_shards(len(tokens)), len(tokens) - todo, todo)
+        used = 0
+        if dask_scheduler is None:
+            from ._workers import resolve_workers
+
+            used, note = resolve_workers(workers, max(len(units), 1))
+            if note:
+                log.warning(note)
+        finished = 0
+
+        def report(n: int) -> None:
+            nonlocal finished
+            finished += n
+            if progress is not None:
+                progress(finished, todo)
+
+        report(0)
+        try:
+            if not units:
+                pass
+            elif dask_scheduler is not None:
+                _run_dask(job, units, dask_scheduler, report)
+            elif used > 1:
+                _run_pool(job, units, used, report)
+            else:
+                for unit in units:
+                    report(_run_unit(job, unit)[0])
+        finally:
+            with _STATE_LOCK:
+                _STATE.clear()
 
     seconds = time.perf_counter() - start
     sizes_on_disk = store_bytes(out)
     return PrecomputeSummary(
-        path=out, total=len(tokens), written=len(todo), skipped=len(tokens) - len(todo), seconds=seconds,
-        bytes_total=sizes_on_disk["total"], bytes_per_sample=per_sample_bytes(out),
-        resumed=state.resumed,
+        path=out, total=len(tokens), written=todo, skipped=len(tokens) - todo, repaired=len(state.damaged),
+        seconds=seconds, bytes_total=sizes_on_disk["total"], bytes_per_sample=per_sample_bytes(out),
+        resumed=state.resumed, workers=used, shards=len(units),
     )
+
+
+def _existing_shard_size(out: Path) -> int | None:
+    """The shard size of a format-2 store at ``out`` (None when there is none, or it cannot be read)."""
+    from .store._layout import read_attrs
+    from .store import FORMAT_VERSION
+    from .errors import StoreError
+
+    try:
+        attrs = read_attrs(out) if out.is_dir() else None
+    except StoreError:
+        return None
+    if attrs and attrs.get("format_version") == FORMAT_VERSION and isinstance(attrs.get("shard_size"), int):
+        return attrs["shard_size"]
+    return None
 
 
 def _split_attr(split: Any) -> Any:
@@ -442,27 +569,36 @@ def _split_attr(split: Any) -> Any:
     return [str(s) for s in split]
 
 
-def _run_pool(job: PrecomputeJob, blocks: list, workers: int, report: Callable[[int], None]) -> None:
-    """Blocks on a local pool of spawned processes (each opens the tables and the store once)."""
+def _run_pool(job: PrecomputeJob, units: list, workers: int, report: Callable[[int], None]) -> None:
+    """Work units on a local pool of spawned processes that die with this one (each opens the tables once)."""
     import multiprocessing
     from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_run_block, job, block) for block in blocks}
-        try:
-            while futures:
-                finished, futures = wait(futures, return_when=FIRST_EXCEPTION)
-                for fut in finished:
-                    report(fut.result()[0])
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+    from ._workers import die_with_parent
+
+    # the initializer is a light module (stdlib only), so the kill-with-parent request comes before the
+    # heavy imports of the first task
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
+                               initargs=(os.getpid(),))
+    try:
+        futures = {pool.submit(_run_unit, job, unit) for unit in units}
+        while futures:
+            finished, futures = wait(futures, return_when=FIRST_EXCEPTION)
+            for fut in finished:
+                report(fut.result()[0])
+    except BaseException:
+        # stop now: cancel what has not started and kill the running workers (their shards stay
+        # unwritten: a shard file is renamed into place only when whole)
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
-def _run_dask(job: PrecomputeJob, blocks: list, address: str, report: Callable[[int], None]) -> None:
-    """Blocks as tasks on a Dask distributed cluster; each worker process writes its own chunks."""
+def _run_dask(job: PrecomputeJob, units: list, address: str, report: Callable[[int], None]) -> None:
+    """Work units as tasks on a Dask distributed cluster; each worker process writes its own shards."""
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -472,8 +608,12 @@ def _run_dask(job: PrecomputeJob, blocks: list, address: str, report: Callable[[
     except (OSError, TimeoutError) as exc:
         raise ConfigError(f"dask_scheduler: cannot connect to {address!r} ({exc})") from None
     try:
-        futures = client.map(_run_block, [job] * len(blocks), blocks, pure=False)
-        for fut in as_completed(futures, loop=client.loop):
-            report(fut.result()[0])
+        futures = client.map(_run_unit, [job] * len(units), units, pure=False)
+        try:
+            for fut in as_completed(futures, loop=client.loop):
+                report(fut.result()[0])
+        except BaseException:
+            client.cancel(futures)
+            raise
     finally:
         client.close()

@@ -13,6 +13,8 @@ VERSION = "v1.0-mini"
 CONFIG = DepthConfig(stride=8)
 IMAGE_SIZE = (90, 176)
 TARGETS = "objects,lidar,object-lidar"
+#: 6 samples in 3 shards: every comparison between runs uses it (the row capacities follow the shards).
+SHARD_SIZE = 2
 
 
 @pytest.fixture(scope="session")
@@ -31,7 +33,8 @@ def serial_store(synth_root: Path, tmp_path_factory) -> Path:
     from depthlabels.precompute import precompute
 
     out = tmp_path_factory.mktemp("store-serial") / "serial.zarr"
-    precompute(synth_root, VERSION, out, config=CONFIG, image_size=IMAGE_SIZE, targets=TARGETS)
+    precompute(synth_root, VERSION, out, config=CONFIG, image_size=IMAGE_SIZE, targets=TARGETS, shard_size=SHARD_SIZE,
+               workers=1)
     return out
 
 
@@ -52,4 +55,5 @@ def assert_same_arrays(a: Path, b: Path) -> None:
     for name in left:
         assert left[name].dtype == right[name].dtype, name
         assert left[name].shape == right[name].shape, name
-        assert np.array_equal(left[name], right[name]), name
+        nan = left[name].dtype.kind == "f"  # unknown velocities are NaN
+        assert np.array_equal(left[name], right[name], equal_nan=nan), name

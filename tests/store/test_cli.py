@@ -12,7 +12,7 @@ from click.testing import CliRunner
 
 import depthlabels as dl
 from cli.main import cli
-from tests.store.conftest import TARGETS, VERSION, assert_same_arrays
+from tests.store.conftest import SHARD_SIZE, TARGETS, VERSION, assert_same_arrays
 
 SUMMARY = re.compile(
     r"^precompute: (\d+) samples \((\d+) written, (\d+) already done\) in [\d.]+ s, [\d.]+ samples/s, "
@@ -26,7 +26,7 @@ def invoke(*args: str):
 
 def precompute_args(root: Path, out: Path, *extra: str) -> list[str]:
     return ["precompute", "--dataroot", str(root), "--version", VERSION, "--out", str(out),
-            "--stride", "8", "--image-size", "90x176", *extra]
+            "--stride", "8", "--image-size", "90x176", "--shard-size", str(SHARD_SIZE), *extra]
 
 
 def test_precompute_command_matches_the_library(synth_root, serial_store, tmp_path):
@@ -45,19 +45,25 @@ def test_precompute_command_matches_the_library(synth_root, serial_store, tmp_pa
     assert quiet.exit_code == 0 and quiet.output == ""
 
 
-def test_progress_bar_follows_the_reports(monkeypatch):
+def test_progress_bar_shows_a_rate_and_a_smoothed_eta(monkeypatch):
     import io
 
-    from cli.precompute import _ProgressBar
+    from cli.precompute import ProgressBar
 
     stream = io.StringIO()
     monkeypatch.setattr("sys.stderr", stream)
-    bar = _ProgressBar()
-    for finished in (0, 2, 5):
-        bar(finished, 5)
-        assert bar._bar.pos == finished and bar._bar.length == 5
+    now = [0.0]
+    bar = ProgressBar(halflife=10.0, clock=lambda: now[0])
+    bar(0, 2000)
+    assert "samples 0/2000 (0.0%)" in bar.text and "ETA --" in bar.text
+    now[0] = 30.0  # start-up: 100 samples in 30 s
+    bar(100, 2000)
+    assert "3.3 samples/s" in bar.text and "ETA 9m30s" in bar.text
+    now[0] = 40.0  # then 100 samples/s for 10 s (one half-life): half of each rate
+    bar(1100, 2000)
+    assert "(55.0%)  51.7 samples/s  ETA 17s" in bar.text
     bar.close()
-    assert "samples" in stream.getvalue()
+    assert "\r" in stream.getvalue()
 
 
 def test_precompute_refuses_another_config(synth_root, tmp_path):
@@ -79,7 +85,8 @@ def test_precompute_refuses_another_config(synth_root, tmp_path):
     (("--output-size", "12x22"), "--stride or --output-size, not both"),
     (("--targets", "objects,normals"), "unknown kind(s) ['normals']"),
     (("--workers", "2", "--dask-scheduler", "tcp://127.0.0.1:1"), "--workers or --dask-scheduler"),
-    (("--workers", "0"), "--workers"),
+    (("--workers", "0"), "expected 'auto' or a positive integer"),
+    (("--workers", "many"), "expected 'auto' or a positive integer"),
 ])
 def test_precompute_bad_options_exit_2(synth_root, tmp_path, extra, message):
     result = invoke(*precompute_args(synth_root, tmp_path / "x.zarr", *extra))
@@ -104,7 +111,7 @@ def test_inspect_prints_config_completion_bytes_and_fg(serial_store):
     fg = (depth > 0).mean(axis=(0, 2, 3))
     text = invoke("inspect", serial_store)
     assert text.exit_code == 0, text.output
-    assert "completion: 6/6 samples done (100.0%)" in text.output
+    assert "completion: 6/6 samples done (100.0%), 2 samples per shard" in text.output
     assert f"config_hash: {store.config.hash()}" in text.output and "stride=8" in text.output
     for cam, value in zip(store.cameras, fg):
         assert re.search(rf"^  {cam}\s+{value:.4f}$", text.output, re.M), cam

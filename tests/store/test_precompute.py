@@ -14,7 +14,8 @@ import depthlabels as dl
 from depthlabels.data import DETECTION_CLASSES, NuScenesTables, load_sample
 from depthlabels.data.points import load_points
 from depthlabels.precompute import parse_targets, plan_image_resize, precompute
-from tests.store.conftest import CONFIG, IMAGE_SIZE, TARGETS, VERSION, assert_same_arrays, store_arrays
+from tests.store.conftest import (CONFIG, IMAGE_SIZE, SHARD_SIZE, TARGETS, VERSION, assert_same_arrays,
+                                  store_arrays)
 
 ALL_TARGETS = ("objects", "lidar", "object-lidar")
 # 900x1600 → 90x176: resize = max(90/900, 176/1600) = 0.11 → 99x176, keep the bottom 90 rows: crop (0, 9)
@@ -119,7 +120,7 @@ def test_image_size_moves_boxes_as_the_pixels_move(serial_store, synth_root):
 def test_progress_and_summary(synth_root, tmp_path):
     calls = []
     summary = precompute(synth_root, VERSION, tmp_path / "p.zarr", split="val", config=CONFIG,
-                         image_size=IMAGE_SIZE, block_size=1, progress=lambda done, todo: calls.append((done, todo)))
+                         image_size=IMAGE_SIZE, shard_size=1, workers=1, progress=lambda done, todo: calls.append((done, todo)))
     n = len(NuScenesTables(synth_root, VERSION).sample_tokens("val"))
     assert 0 < n < 6
     assert calls == [(k, n) for k in range(n + 1)]
@@ -135,7 +136,7 @@ def test_progress_and_summary(synth_root, tmp_path):
 def test_two_worker_processes_equal_serial(serial_store, synth_root, tmp_path):
     out = tmp_path / "pool.zarr"
     summary = precompute(synth_root, VERSION, out, config=CONFIG, image_size=IMAGE_SIZE, targets=TARGETS,
-                         workers=2, block_size=1)
+                         workers=2, shard_size=SHARD_SIZE)
     assert summary.written == 6
     assert_same_arrays(serial_store, out)
 
@@ -146,7 +147,7 @@ def test_dask_local_cluster_equals_serial(serial_store, synth_root, tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
         summary = precompute(synth_root, VERSION, out, config=CONFIG, image_size=IMAGE_SIZE, targets=TARGETS,
-                             dask_scheduler=cluster.scheduler_address, block_size=2)
+                             dask_scheduler=cluster.scheduler_address, shard_size=SHARD_SIZE)
     assert summary.written == 6
     assert_same_arrays(serial_store, out)
 
@@ -154,15 +155,15 @@ def test_dask_local_cluster_equals_serial(serial_store, synth_root, tmp_path):
 def test_lidar_targets_need_the_lidar_files(tmp_path):
     from depthlabels.data.synth import write_synthetic_dataset
 
-    root = write_synthetic_dataset(tmp_path / "nolidar", scenes=1, samples=1, seed=2, results=False, sweeps=0)
+    root = write_synthetic_dataset(tmp_path / "nolidar", scenes=1, samples=2, seed=2, results=False, sweeps=0)
     with pytest.raises(dl.DatasetError, match=r"sample '[0-9a-f]+'.*LIDAR_TOP.*\.pcd\.bin: LiDAR file not found"):
         precompute(root, VERSION, tmp_path / "s.zarr", config=CONFIG, image_size=IMAGE_SIZE, targets="lidar")
     with pytest.raises(dl.DatasetError, match=r"LIDAR_TOP.*LiDAR file not found"):  # raised in a worker process
         precompute(root, VERSION, tmp_path / "w.zarr", config=CONFIG, image_size=IMAGE_SIZE, targets="lidar",
-                   workers=2)
+                   workers=2, shard_size=1)
     assert not dl.open_targets(tmp_path / "w.zarr").done.any()
     summary = precompute(root, VERSION, tmp_path / "o.zarr", config=CONFIG, image_size=IMAGE_SIZE)
-    assert summary.written == 1  # object targets need no sensor file
+    assert summary.written == 2  # object targets need no sensor file
 
 
 def test_cameras_of_different_sizes_need_an_image_size(tmp_path):
@@ -198,6 +199,106 @@ def test_bad_arguments(synth_root, tmp_path):
 
 def test_store_arrays_helper_sees_every_array(serial_store):
     names = sorted(store_arrays(serial_store))
-    assert names == ["bins", "boxes", "depth", "done", "lidar_depth", "object_lidar_depth", "sample_token"]
+    assert names == ["bins", "box_fields", "boxes2d", "boxes3d", "camera_size", "depth", "done", "lidar2cam", "lidar2img",
+                     "lidar_depth", "lidar_pose", "object_lidar_depth", "points", "row_offsets", "sample_token",
+                     "timestamp"]
     attrs = json.loads((Path(serial_store) / "zarr.json").read_text())["attributes"]
     assert attrs["targets"] == list(ALL_TARGETS)
+
+
+def test_geometry_is_the_readers_sample(serial_store, synth_root):
+    """Training code gets the tables' cameras, poses and boxes from the store alone."""
+    tables = NuScenesTables(synth_root, VERSION)
+    store = dl.open_targets(serial_store)
+    for i, token in enumerate(store.sample_tokens):
+        sample = load_sample(tables, token, min_points=None)
+        g = store.geometry(token)
+        gt = sample.gt
+        assert g.index == i and g.timestamp == sample.timestamp
+        assert np.array_equal(g.lidar2img, sample.lidar2img)
+        assert np.array_equal(g.lidar2cam, np.stack([c.lidar2cam for c in sample.cameras]))
+        assert np.allclose(g.intrinsic, np.stack([c.intrinsic for c in sample.cameras]), atol=1e-9)
+        assert np.array_equal(g.image_sizes, sample.image_sizes)
+        assert np.array_equal(g.lidar2ego, sample.lidar.lidar2ego) and np.array_equal(g.ego2global, sample.lidar.ego2global)
+        assert np.array_equal(g.boxes, gt.boxes) and np.array_equal(g.velocity, gt.velocity, equal_nan=True)
+        assert g.names.tolist() == gt.detection_name.tolist() and g.visibility.tolist() == gt.visibility.tolist()
+        assert np.array_equal(g.num_lidar_pts, gt.num_lidar_pts) and np.array_equal(g.num_radar_pts, gt.num_radar_pts)
+        assert np.array_equal(g.labels, [DETECTION_CLASSES.index(n) for n in gt.detection_name])
+
+
+def test_online_targets_from_the_geometry_equal_the_stored_maps(serial_store):
+    """geometry(i) + the store's own frame reproduces precompute's maps and box rows exactly."""
+    store = dl.open_targets(serial_store)
+    for i in range(len(store)):
+        g = store.geometry(i)
+        t = dl.object_depth_targets(g.boxes, dl.apply_image_aug(g.lidar2img, g.store_aug), store.image_size,
+                                    store.config, labels=g.names, num_points=g.num_points, visibility=g.visibility)
+        stored = store[i]
+        assert np.array_equal(stored["depth"], t.depth.astype(np.float16).astype(np.float32))
+        assert np.array_equal(stored["bins"], t.bins)
+        cam, box = np.nonzero(t.valid)
+        rows = store.boxes(i)
+        assert np.array_equal(rows["camera"], cam) and np.array_equal(rows["box_index"], box)
+
+
+def test_projected_points_reproduce_the_lidar_maps(serial_store):
+    """The uint16 points (1/32 px, 1/1024 m) give the stored lidar_depth maps for the store's frame."""
+    store = dl.open_targets(serial_store)
+    h_out, w_out, cell_h, cell_w = store.config.output_shape(store.image_size)
+    agree = total = 0
+    for i in range(len(store)):
+        pts, aug = store.lidar_points(i), store.geometry(i).store_aug
+        expect = store[i]["lidar_depth"]
+        got = np.zeros_like(expect)
+        for c in range(len(store.cameras)):
+            sel = pts["camera"] == c
+            uv = np.c_[pts["uv"][sel], np.ones(sel.sum())] @ aug[c].T
+            d = pts["depth"][sel]
+            ok = (uv[:, 0] >= 0) & (uv[:, 0] < store.image_size[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < store.image_size[0])
+            ok &= d < store.config.depth_max
+            rows = np.minimum((uv[ok, 1] // cell_h).astype(int), h_out - 1)
+            cols = np.minimum((uv[ok, 0] // cell_w).astype(int), w_out - 1)
+            cell = np.full((h_out, w_out), np.inf, np.float32)
+            np.minimum.at(cell, (rows, cols), d[ok])
+            got[c] = np.where(np.isfinite(cell), cell, 0)
+        seen = (expect > 0) | (got > 0)
+        close = np.abs(got.astype(np.float16).astype(np.float32) - expect) <= 0.05
+        agree += int((close & seen).sum())
+        total += int(seen.sum())
+    assert total > 100 and agree / total > 0.98, (agree, total)
+
+
+def test_a_rerun_recomputes_exactly_the_unfinished_and_damaged_shards(synth_root, tmp_path, monkeypatch):
+    import depthlabels.precompute as pre
+
+    out = tmp_path / "r.zarr"
+    computed: list[int] = []
+    monkeypatch.setattr(pre, "_ON_COMPUTE", computed.append)
+    args = dict(config=CONFIG, image_size=IMAGE_SIZE, targets="objects", shard_size=SHARD_SIZE, workers=1)
+    precompute(synth_root, VERSION, out, **args)
+    assert computed == [0, 1, 2, 3, 4, 5]
+    computed.clear()
+    again = precompute(synth_root, VERSION, out, **args)
+    assert computed == [] and (again.written, again.skipped) == (0, 6)
+    (out / "done" / "c" / "1").unlink()  # shard 1 (samples 2, 3) unfinished
+    depth = out / "depth" / "c" / "2" / "0" / "0" / "0"  # shard 2 (samples 4, 5) damaged
+    data = bytearray(depth.read_bytes())
+    data[4] ^= 1
+    depth.write_bytes(bytes(data))
+    repaired = precompute(synth_root, VERSION, out, **args)
+    assert computed == [2, 3, 4, 5] and repaired.repaired == 1 and (repaired.written, repaired.skipped) == (4, 2)
+    assert dl.open_targets(out).verify() == {}
+
+
+def test_workers_are_capped_by_cores_and_work_units(synth_root, tmp_path, caplog):
+    from depthlabels._workers import available_cores, resolve_workers
+
+    cores = available_cores()
+    assert resolve_workers("auto", 3) == (min(cores, 3), None)
+    count, note = resolve_workers(100000, 3)
+    assert count == min(cores, 3) and "100000 requested" in note and f"using {count}" in note
+    assert resolve_workers(1, 3) == (1, None)
+    with caplog.at_level("WARNING"):
+        summary = precompute(synth_root, VERSION, tmp_path / "c.zarr", config=CONFIG, image_size=IMAGE_SIZE,
+                             workers=100000)  # 6 samples, one shard: one work unit
+    assert summary.workers == 1 and "workers: 100000 requested, using 1" in caplog.text
