@@ -8,7 +8,7 @@ dense maps, 2D-box rows, per-sample geometry, projected LiDAR points); :func:`cr
 from ._create import StoreState, create_store
 from ._lock import WriterLock, lock_path
 from ._reader import SampleGeometry, TargetStore, open_targets
-from ._spec import (BOX_COLUMNS, BOX_FIELD_COLUMNS, BOX3D_COLUMNS, DEFAULT_SHARD_SIZE, FORMAT_NAME, FORMAT_VERSION,
+from ._spec import (BOX_COLUMNS, BOX3D_COLUMNS, DEFAULT_SHARD_SIZE, FORMAT_NAME, FORMAT_VERSION,
                     TARGET_ARRAYS, StoreSpec, array_layouts, check_format, points_scales, round_rows,
                     spec_differences)
 from ._summary import StoreSummary, per_sample_bytes, store_bytes, summarize_store, verify_store
@@ -19,7 +19,6 @@ __all__ = [
     "FORMAT_VERSION",
     "BOX_COLUMNS",
     "BOX3D_COLUMNS",
-    "BOX_FIELD_COLUMNS",
     "DEFAULT_SHARD_SIZE",
     "TARGET_ARRAYS",
     "StoreSpec",

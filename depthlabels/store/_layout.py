@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import StoreError
 from ._shards import ChunkError, crc32c, write_file_atomic
-from ._spec import FORMAT_NAME, ArrayLayout, StoreSpec, _compressor, _jsonable, array_layouts
+from ._spec import FORMAT_NAME, ArrayLayout, StoreSpec, _jsonable, array_layouts
 
 __all__ = [
     "hashed_attributes",
@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 #: Attributes whose values are hashed one by one into ``attribute_hashes`` (an edit is named).
 HASHED_ATTRIBUTES = ("config", "cameras", "image_size", "output_shape", "image", "targets", "maps", "shard_size",
                      "box_rows_per_shard", "points_uv_scale", "points_depth_scale", "box_columns", "box3d_columns",
-                     "box_field_columns", "offset_columns", "box_names", "num_samples", "config_hash", "spec_hash")
+                     "info_columns", "box_names", "num_samples", "config_hash", "spec_hash")
 
 
 def hashed_attributes() -> tuple[str, ...]:
@@ -72,8 +72,12 @@ def edited_attributes(attrs: Mapping[str, Any]) -> list[str]:
 # -- paths -------------------------------------------------------------------------------------
 def shard_path(root: Path, layout: ArrayLayout, shard: int) -> Path:
     """The file of shard ``shard`` of an array (zarr's default chunk key encoding, ``/`` separator)."""
-    zeros = ["0"] * len(layout.item_shape)
-    return root.joinpath(layout.name, "c", str(shard), *zeros)
+    return Path(shard_key(str(root), layout, shard))
+
+
+def shard_key(root: str, layout: ArrayLayout, shard: int) -> str:
+    """:func:`shard_path` as a string (the reader's hot path: no Path objects)."""
+    return "/".join((root, layout.name, "c", str(shard), *("0",) * len(layout.item_shape)))
 
 
 def done_path(root: Path, shard: int) -> Path:
@@ -186,10 +190,12 @@ def create_layout(path: Path, spec: StoreSpec, tokens: Sequence[str]) -> None:
                            fill_value=False)
         shards = spec.num_shards(n)
         for layout in array_layouts(spec).values():
-            blosc = BloscCodec(typesize=layout.dtype.itemsize, **_compressor())
+            codecs = [Crc32cCodec()]
+            if layout.compressor:
+                codecs.insert(0, BloscCodec(typesize=layout.dtype.itemsize, **layout.compressor))
             group.create_array(layout.name, shape=layout.shape(n, shards, spec.shard_size), dtype=layout.dtype,
                                shards=layout.shard_shape(spec.shard_size), chunks=layout.inner_shape(),
-                               compressors=[blosc, Crc32cCodec()], fill_value=layout.fill_value)
+                               compressors=codecs, fill_value=layout.fill_value)
         write_tokens(temp, tokens)
         if path.is_dir() and not any(path.iterdir()):
             path.rmdir()

@@ -19,9 +19,9 @@ import numpy as np
 
 from ..config import DepthConfig
 from ..errors import SampleIndexError, StoreError
-from ._layout import edited_attributes, read_attrs, read_done_shard, read_tokens, shard_path
+from ._layout import edited_attributes, read_attrs, read_done_shard, read_tokens, shard_key
 from ._shards import ChunkError, decode_chunk, read_index, read_inner
-from ._spec import BOX_COLUMNS, VISIBILITY_CODES, ArrayLayout, StoreSpec, _compressor, array_layouts
+from ._spec import BOX_COLUMNS, VISIBILITY_CODES, ArrayLayout, StoreSpec, array_layouts
 from ._spec import check_format, spec_differences
 
 __all__ = ["TargetStore", "SampleGeometry", "open_targets", "load_spec"]
@@ -98,8 +98,6 @@ class SampleGeometry:
     lidar2img : ndarray (C, 4, 4) float64
         LiDAR → source image pixels: ``d·[u, v, 1, 1/d]ᵀ = lidar2img·[x, y, z, 1]ᵀ``.
     lidar2cam : ndarray (C, 4, 4) float64
-    intrinsic : ndarray (C, 3, 3) float64
-        Camera matrices K (from ``lidar2img`` and ``lidar2cam``).
     image_sizes : ndarray (C, 2) int64
         Source (H, W) pixels.
     store_aug : ndarray (C, 3, 3) float64
@@ -126,7 +124,6 @@ class SampleGeometry:
     timestamp: int
     lidar2img: np.ndarray
     lidar2cam: np.ndarray
-    intrinsic: np.ndarray
     image_sizes: np.ndarray
     store_aug: np.ndarray
     lidar2ego: np.ndarray
@@ -140,6 +137,11 @@ class SampleGeometry:
     visibility: np.ndarray
 
     @property
+    def intrinsic(self) -> np.ndarray:
+        """(C, 3, 3) float64 camera matrices K (``lidar2img = K4 @ lidar2cam``)."""
+        return self.lidar2img[:, :3, :3] @ np.linalg.inv(self.lidar2cam[:, :3, :3])
+
+    @property
     def num_points(self) -> np.ndarray:
         """(N,) int64 ``num_lidar_pts + num_radar_pts`` (what ``object_depth_targets(num_points=)`` takes)."""
         return self.num_lidar_pts + self.num_radar_pts
@@ -149,9 +151,9 @@ class _Files:
     """A per-process LRU of open shard files and their decoded indexes."""
 
     def __init__(self) -> None:
-        self._open: collections.OrderedDict[Path, tuple[int, np.ndarray]] = collections.OrderedDict()
+        self._open: collections.OrderedDict[str, tuple[int, list]] = collections.OrderedDict()
 
-    def get(self, path: Path, n_inner: int) -> tuple[int, np.ndarray]:
+    def get(self, path: str, n_inner: int) -> tuple[int, list]:
         entry = self._open.get(path)
         if entry is not None:
             self._open.move_to_end(path)
@@ -159,9 +161,9 @@ class _Files:
         try:
             fd = os.open(path, os.O_RDONLY)
         except FileNotFoundError:
-            raise ChunkError(f"the shard file {path.name} is missing") from None
+            raise ChunkError(f"the shard file {path} is missing") from None
         try:
-            index = read_index(fd, os.fstat(fd).st_size, n_inner)
+            index = read_index(fd, os.fstat(fd).st_size, n_inner).tolist()
         except BaseException:
             os.close(fd)
             raise
@@ -171,7 +173,7 @@ class _Files:
             os.close(old)
         return fd, index
 
-    def drop(self, path: Path) -> None:
+    def drop(self, path: str) -> None:
         entry = self._open.pop(path, None)
         if entry is not None:
             os.close(entry[0])
@@ -208,6 +210,8 @@ class TargetStore:
 
     def _reset(self) -> None:
         self._files, self._pid = _Files(), os.getpid()
+        self._paths: dict[tuple[str, int], str] = {}
+        self._names = np.asarray(list(self.spec.box_names) + [""], dtype=str)
         self._done = np.zeros(self._n, dtype=bool)  # flags seen set (a set flag is never unset but by a rewrite)
         self._aug: np.ndarray | None = None
 
@@ -325,12 +329,14 @@ class TargetStore:
 
     def _inner(self, layout: ArrayLayout, shard: int, k: int, shape: tuple[int, ...]) -> np.ndarray:
         """Inner chunk ``k`` of a shard, verified; retried once on a fresh open (a repair may have replaced it)."""
-        path = shard_path(self.path, layout, shard)
+        path = self._paths.get((layout.name, shard))
+        if path is None:
+            path = self._paths[(layout.name, shard)] = shard_key(str(self.path), layout, shard)
         n_inner = self.spec.shard_size if layout.per == "sample" else layout.inner_per_shard_of
         for attempt in (0, 1):
             try:
                 fd, index = self._files.get(path, n_inner)
-                return decode_chunk(read_inner(fd, index, k), layout.dtype, shape, _compressor())
+                return decode_chunk(read_inner(fd, index, k), layout.dtype, shape, layout.compressor)
             except ChunkError:
                 self._files.drop(path)
                 if attempt:
@@ -353,7 +359,7 @@ class TargetStore:
         cap, step = layout.rows_per_shard, layout.inner_rows
         shard, local = divmod(int(start), cap)
         if count < 0 or local + count > cap:
-            raise self._fail(i, "row_offsets", ChunkError(f"rows [{start}, {start + count}) of {name!r} lie outside "
+            raise self._fail(i, "sample_info", ChunkError(f"rows [{start}, {start + count}) of {name!r} lie outside "
                                                           f"shard {shard}"))
         first, last = local // step, (local + count - 1) // step
         try:
@@ -364,8 +370,14 @@ class TargetStore:
         lo = local - first * step
         return data[lo:lo + count]
 
-    def _offsets(self, i: int) -> np.ndarray:
-        return self._sample_array("row_offsets", i)
+    def _info(self, i: int) -> list[int]:
+        """``sample_info`` of sample i (see ``info_columns``) as Python ints."""
+        return self._sample_array("sample_info", i).tolist()
+
+    @property
+    def _rows_at(self) -> int:
+        """Position of ``boxes3d_start`` in ``sample_info`` (after the timestamp and 2 sizes per camera)."""
+        return 1 + 2 * len(self.spec.cameras)
 
     # -- public reads -----------------------------------------------------------------------
     def __getitem__(self, key: str | int) -> dict[str, np.ndarray]:
@@ -398,8 +410,9 @@ class TargetStore:
             float32 centre depth (m).
         """
         i = self._checked(key)
-        off = self._offsets(i)
-        return _decode_rows(self._rows("boxes2d", i, int(off[2]), int(off[3])), self.spec.box_names)
+        at = self._rows_at
+        info = self._info(i)
+        return _decode_rows(self._rows("boxes2d", i, info[at + 2], info[at + 3]), self.spec.box_names)
 
     def box_table(self) -> dict[str, np.ndarray]:
         """The flat 2D-box table of every done sample: :meth:`boxes` columns plus ``sample`` (K,) int64."""
@@ -436,25 +449,21 @@ class TargetStore:
                                         labels=g.names, num_points=g.num_points, visibility=g.visibility)
         """
         i = self._checked(key)
-        off = self._offsets(i)
-        boxes = self._rows("boxes3d", i, int(off[0]), int(off[1]))
-        fields = self._rows("box_fields", i, int(off[0]), int(off[1]))
-        lidar2img = self._sample_array("lidar2img", i)
-        lidar2cam = self._sample_array("lidar2cam", i)
+        info = self._info(i)
+        at, c = self._rows_at, len(self.spec.cameras)
+        boxes = self._rows("boxes3d", i, info[at], info[at + 1])
+        cameras = self._sample_array("cameras", i)
         pose = self._sample_array("lidar_pose", i)
-        labels = fields[:, 0].astype(np.int64)
-        lookup = np.asarray(list(self.spec.box_names) + [""], dtype=str)
-        vis = fields[:, 3]
+        labels = boxes[:, 9].astype(np.int64)
         return SampleGeometry(
-            token=self.sample_tokens[i], index=i, timestamp=int(self._sample_array("timestamp", i)),
-            lidar2img=lidar2img, lidar2cam=lidar2cam,
-            intrinsic=lidar2img[:, :3, :3] @ np.linalg.inv(lidar2cam[:, :3, :3]),
-            image_sizes=self._sample_array("camera_size", i).astype(np.int64), store_aug=self.store_aug(),
+            token=self.sample_tokens[i], index=i, timestamp=info[0],
+            lidar2img=cameras[:, 0], lidar2cam=cameras[:, 1],
+            image_sizes=np.array(info[1:1 + 2 * c], dtype=np.int64).reshape(c, 2), store_aug=self.store_aug(),
             lidar2ego=pose[0], ego2global=pose[1],
             boxes=boxes[:, :7], velocity=boxes[:, 7:9], labels=labels,
-            names=lookup[np.where(labels >= 0, labels, len(self.spec.box_names))],
-            num_lidar_pts=fields[:, 1].astype(np.int64), num_radar_pts=fields[:, 2].astype(np.int64),
-            visibility=_VISIBILITY[np.clip(vis, 0, len(_VISIBILITY) - 1)],
+            names=self._names[np.where(labels >= 0, labels, len(self.spec.box_names))],
+            num_lidar_pts=boxes[:, 10].astype(np.int64), num_radar_pts=boxes[:, 11].astype(np.int64),
+            visibility=_VISIBILITY[np.clip(boxes[:, 12].astype(np.int64), 0, len(_VISIBILITY) - 1)],
         )
 
     def lidar_points(self, key: str | int) -> dict[str, np.ndarray]:
@@ -472,9 +481,10 @@ class TargetStore:
             raise StoreError(f"{self.path}: the store has no projected LiDAR points (made without --targets lidar "
                              "or object-lidar)")
         i = self._checked(key)
-        off = self._offsets(i)
-        counts = off[5:].astype(np.int64)
-        rows = self._rows("points", i, int(off[4]), int(counts.sum()))
+        info = self._info(i)
+        at = self._rows_at + 4
+        counts = np.array(info[at + 1:], dtype=np.int64)
+        rows = self._rows("points", i, info[at], int(counts.sum()))
         return {
             "uv": rows[:, :2].astype(np.float32) / np.float32(self.spec.points_uv_scale),
             "depth": rows[:, 2].astype(np.float32) / np.float32(self.spec.points_depth_scale),

@@ -11,6 +11,7 @@ chunk instead of zarr's per-call machinery, and every failure names what it foun
 
 from __future__ import annotations
 
+import math
 import os
 import uuid
 from pathlib import Path
@@ -62,10 +63,10 @@ def decode_chunk(data: bytes, dtype: np.dtype, shape: tuple[int, ...], compresso
             body = blosc.decompress(body)
         except (RuntimeError, ValueError) as exc:
             raise ChunkError(f"cannot decompress ({exc})") from None
-    want = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    want = math.prod(shape) * dtype.itemsize
     if len(body) != want:
         raise ChunkError(f"decoded {len(body)} bytes, expected {want}")
-    return np.frombuffer(body, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape)
+    return np.frombuffer(body, dtype=dtype.newbyteorder("<")).reshape(shape)
 
 
 def read_index(fd: int, size: int, n_inner: int) -> np.ndarray:
@@ -86,13 +87,14 @@ def read_index(fd: int, size: int, n_inner: int) -> np.ndarray:
     return index
 
 
-def read_inner(fd: int, index: np.ndarray, k: int) -> bytes:
-    """The stored bytes of inner chunk ``k`` (ChunkError when it was never written)."""
+def read_inner(fd: int, index, k: int) -> bytes:
+    """The stored bytes of inner chunk ``k`` of a shard whose :func:`read_index` is ``index`` (an array or
+    its ``tolist()``); ChunkError when it was never written."""
     offset, nbytes = index[k]
     if offset == _EMPTY:
         raise ChunkError(f"inner chunk {k} was never written")
     data = os.pread(fd, int(nbytes), int(offset))
-    if len(data) != int(nbytes):
+    if len(data) != nbytes:
         raise ChunkError(f"inner chunk {k} is truncated")
     return data
 

@@ -23,7 +23,7 @@ __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "BOX_COLUMNS",
-    "BOX_FIELD_COLUMNS",
+    "BOX3D_COLUMNS",
     "TARGET_ARRAYS",
     "VISIBILITY_CODES",
     "ArrayLayout",
@@ -39,10 +39,11 @@ FORMAT_NAME = "depthlabels.targets"
 FORMAT_VERSION = 2
 #: Columns of the ``boxes2d`` rows: one row per (camera, box) pair painted in that camera.
 BOX_COLUMNS = ("camera", "box_index", "label", "u1", "v1", "u2", "v2", "depth")
-#: Columns of the ``boxes3d`` rows (LiDAR frame; velocity in m/s, NaN when unknown).
-BOX3D_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw", "vx", "vy")
-#: Columns of the ``box_fields`` rows (what the config's filters read).
-BOX_FIELD_COLUMNS = ("label", "num_lidar_pts", "num_radar_pts", "visibility")
+#: Columns of the ``boxes3d`` rows (float64): the box in the LiDAR frame (m, rad), its velocity (m/s,
+#: NaN when unknown), then what the config's filters read: label (index into ``box_names``, -1 none),
+#: point counts (-1 unknown) and the visibility code (:data:`VISIBILITY_CODES`), all exact integers.
+BOX3D_COLUMNS = ("x", "y", "z", "l", "w", "h", "yaw", "vx", "vy", "label", "num_lidar_pts", "num_radar_pts",
+                 "visibility")
 #: Visibility token -> the int stored in ``box_fields`` (0 = unknown).
 VISIBILITY_CODES = {"": 0, "1": 1, "2": 2, "3": 3, "4": 4}
 #: Target kind -> the dense per-sample maps it adds to the store.
@@ -60,10 +61,12 @@ _FLOAT16_MAX = 65504.0
 _UINT16_SPAN = 65536
 
 
-def _compressor() -> dict[str, Any]:
-    """Blosc + zstd (level 5) with byte shuffle: on depth maps 2x smaller and 1.4x faster to decode than
-    bit shuffle (measured: 508 vs 1078 bytes, 37 vs 53 us for a 6x57x100 float16 sample)."""
-    return {"cname": "zstd", "clevel": 5, "shuffle": "shuffle"}
+#: Blosc settings by use, chosen by measurement (docs/formats.md). Dense maps and points: zstd level 5
+#: with byte shuffle (a 6x57x100 float16 depth map: 508 bytes and 37 us to decode, against 1078 bytes
+#: and 53 us with bit shuffle). Box rows: lz4 (small chunks: zstd costs ~60 us a call there, lz4 ~5 us).
+#: Per-sample matrices: none (1.5 kB of float64 that compresses by < 5 %; decoding is a crc and a view).
+ZSTD = {"cname": "zstd", "clevel": 5, "shuffle": "shuffle"}
+LZ4 = {"cname": "lz4", "clevel": 5, "shuffle": "shuffle"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +87,8 @@ class ArrayLayout:
     inner_rows : int
         Rows per inner chunk (``per="row"`` only).
     fill_value : int or float
+    compressor : dict or None
+        Blosc settings (``cname``, ``clevel``, ``shuffle``) of the inner chunks; None = stored raw.
     """
 
     name: str
@@ -93,6 +98,7 @@ class ArrayLayout:
     rows_per_shard: int = 0
     inner_rows: int = 0
     fill_value: int | float = 0
+    compressor: dict | None = None
 
     def shape(self, num_samples: int, num_shards: int, shard_size: int) -> tuple[int, ...]:
         """The zarr array's full shape."""
@@ -201,9 +207,12 @@ class StoreSpec:
         return "lidar" in self.targets or "object-lidar" in self.targets
 
     @property
-    def offset_columns(self) -> tuple[str, ...]:
-        """Columns of ``row_offsets``: where each sample's rows lie in the ragged tables."""
-        cols = ("boxes3d_start", "boxes3d_count", "boxes2d_start", "boxes2d_count")
+    def info_columns(self) -> tuple[str, ...]:
+        """Columns of ``sample_info`` (int64): the timestamp, each camera's source size, and where the
+        sample's rows lie in the ragged tables (global row numbers)."""
+        cols = ("timestamp",)
+        cols += tuple(f"{side}_{c}" for c in range(len(self.cameras)) for side in ("height", "width"))
+        cols += ("boxes3d_start", "boxes3d_count", "boxes2d_start", "boxes2d_count")
         if self.has_points:
             cols += ("points_start", *(f"points_count_{c}" for c in range(len(self.cameras))))
         return cols
@@ -256,8 +265,7 @@ class StoreSpec:
             "points_depth_scale": int(self.points_depth_scale),
             "box_columns": list(BOX_COLUMNS),
             "box3d_columns": list(BOX3D_COLUMNS),
-            "box_field_columns": list(BOX_FIELD_COLUMNS),
-            "offset_columns": list(self.offset_columns),
+            "info_columns": list(self.info_columns),
             "box_names": list(self.box_names),
         }
 
@@ -297,7 +305,7 @@ class StoreSpec:
             raise StoreError(f"{path}: the store's attributes do not match its 'spec_hash' (an attribute was "
                              "edited by hand); the store cannot be trusted (rebuild it with precompute --overwrite)")
         for name, expect in (("box_columns", BOX_COLUMNS), ("box3d_columns", BOX3D_COLUMNS),
-                             ("box_field_columns", BOX_FIELD_COLUMNS), ("offset_columns", spec.offset_columns)):
+                             ("info_columns", spec.info_columns)):
             if tuple(attrs.get(name, ())) != tuple(expect):
                 raise StoreError(f"{path}: attribute {name!r} is {attrs.get(name)!r}, expected {list(expect)} "
                                  "(edited by hand?)")
@@ -373,27 +381,23 @@ def array_layouts(spec: StoreSpec) -> dict[str, ArrayLayout]:
     out: dict[str, ArrayLayout] = {}
     for name in spec.image_arrays:
         if name == "bins":
-            out[name] = ArrayLayout(name, np.dtype(spec.config.bins_dtype), (c, h, w), fill_value=spec.config.num_bins)
+            out[name] = ArrayLayout(name, np.dtype(spec.config.bins_dtype), (c, h, w), fill_value=spec.config.num_bins,
+                                    compressor=ZSTD)
         else:
-            out[name] = ArrayLayout(name, np.dtype("float16"), (c, h, w))
+            out[name] = ArrayLayout(name, np.dtype("float16"), (c, h, w), compressor=ZSTD)
     rows3d = spec.box_rows_per_shard
     rows2d = rows3d * c
-    out["row_offsets"] = ArrayLayout("row_offsets", np.dtype("int64"), (len(spec.offset_columns),))
-    out["lidar2img"] = ArrayLayout("lidar2img", np.dtype("float64"), (c, 4, 4))
-    out["lidar2cam"] = ArrayLayout("lidar2cam", np.dtype("float64"), (c, 4, 4))
-    out["camera_size"] = ArrayLayout("camera_size", np.dtype("int32"), (c, 2))
+    out["sample_info"] = ArrayLayout("sample_info", np.dtype("int64"), (len(spec.info_columns),))
+    out["cameras"] = ArrayLayout("cameras", np.dtype("float64"), (c, 2, 4, 4))
     out["lidar_pose"] = ArrayLayout("lidar_pose", np.dtype("float64"), (2, 4, 4))
-    out["timestamp"] = ArrayLayout("timestamp", np.dtype("int64"), ())
     out["boxes3d"] = ArrayLayout("boxes3d", np.dtype("float64"), (len(BOX3D_COLUMNS),), per="row",
-                                 rows_per_shard=rows3d, inner_rows=_inner_rows(rows3d, 64))
-    out["box_fields"] = ArrayLayout("box_fields", np.dtype("int32"), (len(BOX_FIELD_COLUMNS),), per="row",
-                                    rows_per_shard=rows3d, inner_rows=_inner_rows(rows3d, 64))
+                                 rows_per_shard=rows3d, inner_rows=_inner_rows(rows3d, 64), compressor=LZ4)
     out["boxes2d"] = ArrayLayout("boxes2d", np.dtype("float32"), (len(BOX_COLUMNS),), per="row",
-                                 rows_per_shard=rows2d, inner_rows=_inner_rows(rows2d, 256))
+                                 rows_per_shard=rows2d, inner_rows=_inner_rows(rows2d, 256), compressor=LZ4)
     if spec.has_points:
         rows = spec.shard_size * POINTS_PER_SAMPLE
         out["points"] = ArrayLayout("points", np.dtype("uint16"), (3,), per="row", rows_per_shard=rows,
-                                    inner_rows=_inner_rows(rows, 1 << 15))
+                                    inner_rows=_inner_rows(rows, 1 << 15), compressor=ZSTD)
     return out
 
 

@@ -58,8 +58,10 @@ class StoreSummary:
     files : int
         Files in the store (metadata included).
     fg_fraction : dict of str → float
-        Per camera: fraction of output cells with object depth > 0, over the done samples
-        (empty for a ``--no-maps`` store).
+        Per camera: fraction of output cells with object depth > 0, over the done (intact)
+        samples (empty for a ``--no-maps`` store).
+    damaged : dict of int → list of str or None
+        With ``verify=True``: :meth:`TargetStore.verify` (``{}`` when intact); else None.
     """
 
     path: Path
@@ -71,13 +73,19 @@ class StoreSummary:
     bytes_per_sample: float
     files: int
     fg_fraction: dict
+    damaged: dict | None = None
 
 
-def summarize_store(path: str | Path) -> StoreSummary:
-    """Completion, size and per-camera foreground fraction of a store (reads every done sample's depth)."""
+def summarize_store(path: str | Path, verify: bool = False) -> StoreSummary:
+    """Completion, size and per-camera foreground fraction of a store (reads every done sample's depth).
+
+    Without ``verify`` a damaged sample raises StoreError (as any read does); with it, every
+    done sample is verified first, the damaged ones are listed and left out of the fractions.
+    """
     store = open_targets(path)
     done = store.done
-    idx = np.flatnonzero(done)
+    damaged = store.verify() if verify else None
+    idx = np.array([i for i in np.flatnonzero(done) if not damaged or int(i) not in damaged], dtype=np.int64)
     fg = np.zeros(len(store.cameras), dtype=np.float64)
     if store.spec.maps:
         for i in idx:
@@ -94,4 +102,5 @@ def summarize_store(path: str | Path) -> StoreSummary:
         bytes_per_sample=per_sample_bytes(path),
         files=sum(1 for f in Path(path).rglob("*") if f.is_file()),
         fg_fraction={cam: float(fg[c] / cells) for c, cam in enumerate(store.cameras)} if store.spec.maps else {},
+        damaged=damaged,
     )

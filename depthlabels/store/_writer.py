@@ -17,8 +17,9 @@ import numpy as np
 from ..errors import StoreError
 from ._layout import shard_path, write_done
 from ._shards import ShardFile, encode_chunk
-from ._spec import (BOX_COLUMNS, BOX_FIELD_COLUMNS, BOX3D_COLUMNS, POINTS_PER_SAMPLE, VISIBILITY_CODES, StoreSpec,
-                    _compressor, array_layouts)
+from ._spec import BOX_COLUMNS, BOX3D_COLUMNS, POINTS_PER_SAMPLE, VISIBILITY_CODES, StoreSpec, array_layouts
+
+_BOX_FIELDS = 4  # label, num_lidar_pts, num_radar_pts, visibility code
 
 __all__ = ["SampleRecord", "ShardWriter", "box_rows", "box_fields", "quantize_points"]
 
@@ -41,7 +42,7 @@ class SampleRecord:
         Microseconds.
     boxes3d : ndarray (N, 9) float64
         ``[x, y, z, l, w, h, yaw, vx, vy]`` LiDAR frame (m, rad, m/s).
-    box_fields : ndarray (N, 4) int32
+    box_fields : ndarray (N, 4) int
         :func:`box_fields`: ``[label, num_lidar_pts, num_radar_pts, visibility code]``.
     boxes2d : ndarray (K, 8) float32
         :func:`box_rows`.
@@ -95,7 +96,7 @@ def box_fields(labels: np.ndarray, num_lidar_pts: np.ndarray, num_radar_pts: np.
                visibility: np.ndarray) -> np.ndarray:
     """(N, 4) int32 ``[label, num_lidar_pts, num_radar_pts, visibility code]`` (codes: :data:`VISIBILITY_CODES`)."""
     codes = np.array([VISIBILITY_CODES.get(str(v), 0) for v in visibility], dtype=np.int32)
-    out = np.empty((len(codes), len(BOX_FIELD_COLUMNS)), dtype=np.int32)
+    out = np.empty((len(codes), _BOX_FIELDS), dtype=np.int32)
     out[:, 0], out[:, 1], out[:, 2], out[:, 3] = labels, num_lidar_pts, num_radar_pts, codes
     return out
 
@@ -156,7 +157,7 @@ class ShardWriter:
             raise StoreError(f"{self.root}: sample {index}: array {name!r} has shape {value.shape}, "
                              f"expected {layout.item_shape}")
         value = value.astype(layout.dtype, copy=False)
-        self._files[name].add(index - self.lo, encode_chunk(value, _compressor()))
+        self._files[name].add(index - self.lo, encode_chunk(value, layout.compressor))
         self.nbytes += value.nbytes
 
     def _append_rows(self, name: str, index: int, rows: np.ndarray) -> int:
@@ -183,13 +184,13 @@ class ShardWriter:
         full = len(data) // layout.inner_rows
         for j in range(full):
             chunk = data[j * layout.inner_rows:(j + 1) * layout.inner_rows]
-            self._files[name].add(self._flushed[name], encode_chunk(chunk, _compressor()))
+            self._files[name].add(self._flushed[name], encode_chunk(chunk, layout.compressor))
             self._flushed[name] += 1
         rest = data[full * layout.inner_rows:]
         if final and len(rest):
             chunk = np.full((layout.inner_rows, *layout.item_shape), layout.fill_value, dtype=layout.dtype)
             chunk[: len(rest)] = rest
-            self._files[name].add(self._flushed[name], encode_chunk(chunk, _compressor()))
+            self._files[name].add(self._flushed[name], encode_chunk(chunk, layout.compressor))
             self._flushed[name] += 1
             rest = rest[:0]
         self._rows[name] = [rest] if len(rest) else []
@@ -204,15 +205,15 @@ class ShardWriter:
             raise StoreError(f"{self.root}: sample {index}: missing target array(s) {missing}")
         for name in spec.image_arrays:
             self._sample(name, index, record.maps[name])
-        boxes3d = np.asarray(record.boxes3d, dtype=np.float64).reshape(-1, len(BOX3D_COLUMNS))
-        fields = np.asarray(record.box_fields, dtype=np.int32).reshape(-1, len(BOX_FIELD_COLUMNS))
-        if len(fields) != len(boxes3d):
-            raise StoreError(f"{self.root}: sample {index}: {len(boxes3d)} boxes but {len(fields)} box field rows")
-        start3d = self._append_rows("boxes3d", index, boxes3d)
-        self._append_rows("box_fields", index, fields)
+        boxes = np.asarray(record.boxes3d, dtype=np.float64).reshape(-1, len(BOX3D_COLUMNS) - _BOX_FIELDS)
+        fields = np.asarray(record.box_fields, dtype=np.int64).reshape(-1, _BOX_FIELDS)
+        if len(fields) != len(boxes):
+            raise StoreError(f"{self.root}: sample {index}: {len(boxes)} boxes but {len(fields)} box field rows")
+        start3d = self._append_rows("boxes3d", index, np.c_[boxes, fields.astype(np.float64)])
         rows2d = np.asarray(record.boxes2d, dtype=np.float32).reshape(-1, len(BOX_COLUMNS))
         start2d = self._append_rows("boxes2d", index, rows2d)
-        offsets = [start3d, len(boxes3d), start2d, len(rows2d)]
+        sizes = np.asarray(record.camera_size, dtype=np.int64).reshape(len(spec.cameras), 2)
+        info = [int(record.timestamp), *sizes.reshape(-1).tolist(), start3d, len(boxes), start2d, len(rows2d)]
         if spec.has_points:
             if record.points is None or record.point_counts is None:
                 raise StoreError(f"{self.root}: sample {index}: the store keeps projected LiDAR points; none given")
@@ -220,13 +221,10 @@ class ShardWriter:
             if int(counts.sum()) != len(record.points) or len(record.points) > POINTS_PER_SAMPLE:
                 raise StoreError(f"{self.root}: sample {index}: {len(record.points)} projected points, counts "
                                  f"{counts.tolist()} (at most {POINTS_PER_SAMPLE})")
-            offsets += [self._append_rows("points", index, record.points), *counts.tolist()]
-        self._sample("row_offsets", index, np.asarray(offsets, dtype=np.int64))
-        self._sample("lidar2img", index, record.lidar2img)
-        self._sample("lidar2cam", index, record.lidar2cam)
-        self._sample("camera_size", index, record.camera_size)
+            info += [self._append_rows("points", index, record.points), *counts.tolist()]
+        self._sample("sample_info", index, np.asarray(info, dtype=np.int64))
+        self._sample("cameras", index, np.stack([record.lidar2img, record.lidar2cam], axis=1))
         self._sample("lidar_pose", index, record.lidar_pose)
-        self._sample("timestamp", index, np.asarray(record.timestamp, dtype=np.int64))
         self._next += 1
 
     def commit(self) -> int:

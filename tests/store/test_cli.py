@@ -162,3 +162,40 @@ def test_show_errors_exit_2(image_store, tmp_path):
     assert target.exit_code == 2 and "no 'lidar_depth' array" in target.output
     suffix = invoke("show", store_path, "--sample", "0", "--out", tmp_path / "x.nope")
     assert suffix.exit_code == 2 and "cannot write" in suffix.output
+
+
+@pytest.mark.parametrize(("target", "damage"), [
+    ("depth/c/1/0/0/0", "delete"), ("depth/c/1/0/0/0", "truncate"), ("depth/c/1/0/0/0", "flip"),
+    ("boxes3d/c/1/0", "flip"), ("sample_token/c/0", "delete"), ("sample_token/c/0", "flip"),
+])
+def test_damage_is_reported_by_verify_and_repaired_by_a_rerun(synth_root, serial_store, tmp_path, target, damage):
+    import shutil
+
+    out = tmp_path / "d.zarr"
+    shutil.copytree(serial_store, out)
+    file = out / target
+    if damage == "delete":
+        file.unlink()
+    elif damage == "truncate":
+        file.write_bytes(file.read_bytes()[: file.stat().st_size // 2])
+    else:
+        data = bytearray(file.read_bytes())
+        data[len(data) // 3] ^= 0x04
+        file.write_bytes(bytes(data))
+    result = invoke("inspect", out, "--verify")
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    store_name = str(out)
+    if target.startswith("sample_token"):
+        assert "array 'sample_token'" in result.output and store_name in result.output
+    else:
+        tokens = dl.open_targets(serial_store).sample_tokens
+        listed = re.findall(r"^  damaged (\d+) ([0-9a-f]+): ", result.output, re.M)
+        assert listed and {int(i) for i, _ in listed} <= {2, 3}  # shard 1 holds samples 2 and 3
+        assert all(tokens[int(i)] == t for i, t in listed)
+        assert f"{len(listed)} damaged sample(s)" in result.output
+        with pytest.raises(dl.StoreError, match=rf"{re.escape(store_name)}: sample '{listed[0][1]}'.*array"):
+            dl.open_targets(out)[int(listed[0][0])] if "depth" in target else dl.open_targets(out).geometry(int(listed[0][0]))
+    again = invoke(*precompute_args(synth_root, out, "--targets", TARGETS, "--quiet"))
+    assert again.exit_code == 0, again.output
+    assert invoke("inspect", out, "--verify").exit_code == 0
+    assert_same_arrays(serial_store, out)

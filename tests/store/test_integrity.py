@@ -40,7 +40,8 @@ def flip_bit(file: Path, at: int) -> None:
 
 @pytest.mark.parametrize("damage", ["delete", "truncate", "flip-chunk", "flip-index", "empty"])
 @pytest.mark.parametrize(("array", "read"), [("depth", "maps"), ("bins", "maps"), ("boxes3d", "geometry"),
-                                             ("boxes2d", "boxes"), ("lidar2img", "geometry"), ("row_offsets", "boxes"),
+                                             ("boxes2d", "boxes"), ("cameras", "geometry"), ("sample_info", "boxes"),
+                                             ("lidar_pose", "geometry"),
                                              ("points", "lidar_points")])
 def test_damaged_shard_raises_naming_store_sample_and_array(full, damage, array, read):
     path, _, tokens, _ = full

@@ -99,11 +99,18 @@ def test_zarr_reads_what_we_write(filled):
     assert group["done"][:].tolist() == [True, True, False, False, True]
     for i, rec in written.items():
         assert np.array_equal(group["depth"][i], rec.maps["depth"].astype(np.float16))
-        off = group["row_offsets"][i]
-        assert np.array_equal(group["boxes3d"][off[0]:off[0] + off[1]], rec.boxes3d)
-        assert np.array_equal(group["boxes2d"][off[2]:off[2] + off[3]], rec.boxes2d)
-        assert np.array_equal(group["points"][off[4]:off[4] + off[5:].sum()], rec.points)
-        assert np.array_equal(group["lidar2img"][i], rec.lidar2img)
+        info = group["sample_info"][i]
+        columns = json.loads((path / "zarr.json").read_text())["attributes"]["info_columns"]
+        at = {name: info[k] for k, name in enumerate(columns)}
+        assert at["timestamp"] == rec.timestamp and (at["height_1"], at["width_1"]) == tuple(rec.camera_size[1])
+        s3, s2, sp = at["boxes3d_start"], at["boxes2d_start"], at["points_start"]
+        expect3d = np.c_[rec.boxes3d, rec.box_fields]
+        assert np.array_equal(group["boxes3d"][s3:s3 + at["boxes3d_count"]], expect3d, equal_nan=True)
+        assert np.array_equal(group["boxes2d"][s2:s2 + at["boxes2d_count"]], rec.boxes2d)
+        counts = [at[f"points_count_{c}"] for c in range(len(CAMERAS))]
+        assert counts == rec.point_counts.tolist()
+        assert np.array_equal(group["points"][sp:sp + sum(counts)], rec.points)
+        assert np.array_equal(group["cameras"][i], np.stack([rec.lidar2img, rec.lidar2cam], axis=1))
 
 
 def test_one_file_per_shard_and_array(filled):
@@ -118,7 +125,8 @@ def test_one_file_per_shard_and_array(filled):
     attrs = json.loads((path / "zarr.json").read_text())["attributes"]
     assert attrs["format_version"] == FORMAT_VERSION == 2 and attrs["shard_size"] == 2 and attrs["num_samples"] == N
     assert attrs["config"] == spec.config.to_dict() and attrs["box_columns"] == list(BOX_COLUMNS)
-    for array in ("depth", "bins", "lidar_depth", "boxes3d", "points", "lidar2img", "row_offsets", "done"):
+    for array in ("depth", "bins", "lidar_depth", "boxes3d", "boxes2d", "points", "cameras", "lidar_pose",
+                  "sample_info", "done"):
         files = sorted(p.relative_to(path / array / "c").parts[0] for p in (path / array / "c").rglob("*") if p.is_file())
         assert files == ["0", "2"], array  # one file per written shard, none for the unwritten one
     assert not list(path.rglob("*.partial"))
@@ -151,7 +159,7 @@ def test_writer_rejects_bad_input(filled):
     with pytest.raises(StoreError, match="shape"):
         writer.add(2, dataclasses.replace(rec, maps={**rec.maps, "depth": rec.maps["depth"][:, :-1]}))
     with pytest.raises(StoreError, match="needs more than the shard's 256 rows"):
-        writer.add(2, dataclasses.replace(rec, boxes3d=np.zeros((257, 9)), box_fields=np.zeros((257, 4))))
+        writer.add(2, dataclasses.replace(rec, boxes3d=np.zeros((257, 9)), box_fields=np.zeros((257, 4), int)))
     writer.abort()
     assert not open_targets(path).done[2:4].any() and not list(path.rglob("*.partial"))
 

@@ -1,0 +1,314 @@
+"""Store format 2 against format 1, measured in the same run on the same synthetic dataset.
+
+Format 1 (one file per sample per array, no checksums) is the code of the last commit before
+format 2, extracted with ``git archive`` into a temporary directory and run in subprocesses
+with ``PYTHONPATH`` pointing at it. Measured, in this order:
+
+* compute only: load + targets of a sample in this process, nothing written (the anchor);
+* precompute with 2 workers into a format-1 and a format-2 store (wall time), then format 2
+  with 1 worker (throughput against the anchor);
+* files and bytes on disk of both stores (apparent bytes = bytes written; ``du`` = blocks);
+* random-access reads of the dense maps (``depth``, ``bins``) + the 2D-box rows, one sample
+  per read, every read verified in format 2; the share of the checksum in a format-2 read;
+* training delivery: ``geometry(i)`` + object targets made online for a random PETR-style
+  resize / crop / flip (6 cameras, 256x704, stride 16, no images), against format 1's dense read;
+* the parent's RSS during precompute beyond the tables, for a quarter of the scenes and all.
+
+It prints every number and the ratios the issue asks for::
+
+    .venv/bin/python benchmarks/store.py --scenes 50            # 2,000 samples (development)
+    .venv/bin/python benchmarks/store.py --scenes 850           # trainval size: 34,000 samples
+
+Not run in CI. On a shared machine other processes compete for the cores: compare the
+ratios of one run only, and say that the machine was shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+VERSION = "v1.0-trainval"
+STRIDE = 16
+
+# format-1 operations, run with PYTHONPATH=<the old code>: precompute, read
+_FORMAT1 = r"""
+import json, sys, time
+import numpy as np
+from depthlabels import DepthConfig
+op = sys.argv[1]
+if op == "warm":  # compile (and cache) the old code's kernels outside the timings
+    from depthlabels.data import NuScenesTables, load_sample
+    from depthlabels.precompute import sample_targets
+    tables = NuScenesTables(sys.argv[2], sys.argv[3])
+    sample_targets(load_sample(tables, tables.sample_tokens()[0], min_points=None), DepthConfig(stride=16))
+    print("{}")
+elif op == "precompute":
+    from depthlabels.precompute import precompute
+    t0 = time.perf_counter()
+    s = precompute(sys.argv[2], sys.argv[3], sys.argv[4], config=DepthConfig(stride=int(sys.argv[5])),
+                   workers=int(sys.argv[6]))
+    print(json.dumps({"seconds": time.perf_counter() - t0, "written": s.written}))
+elif op == "read":
+    from depthlabels.store import open_targets
+    store = open_targets(sys.argv[2])
+    picks = np.random.default_rng(0).integers(0, len(store), int(sys.argv[3]))
+    store[int(picks[0])]
+    t0 = time.perf_counter()
+    for i in picks:
+        store[int(i)]
+        store.boxes(int(i))
+    dense = len(picks) / (time.perf_counter() - t0)
+    print(json.dumps({"dense": dense}))
+"""
+
+# the parent's RSS during a format-2 precompute (psutil sampling thread)
+_RSS = r"""
+import json, sys, threading, time
+import psutil
+from depthlabels import DepthConfig
+from depthlabels.data import NuScenesTables
+from depthlabels.precompute import precompute
+root, version, out, scenes, workers = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
+me = psutil.Process()
+tables = NuScenesTables(root, version)
+names = tables.scene_names()[:scenes]
+base = me.memory_info().rss
+peak = [base]
+stop = threading.Event()
+def sample():
+    while not stop.is_set():
+        peak[0] = max(peak[0], me.memory_info().rss)
+        time.sleep(0.02)
+threading.Thread(target=sample, daemon=True).start()
+s = precompute(root, version, out, split=names, config=DepthConfig(stride=16), workers=workers)
+stop.set()
+print(json.dumps({"samples": s.total, "base": base, "peak": peak[0]}))
+"""
+
+
+def _dataset(out: Path, scenes: int, samples: int) -> Path:
+    root = out / f"synth-store-{scenes}x{samples}"
+    if (root / VERSION / "sample.json").exists():
+        return root
+    code = ("import sys; from depthlabels.data.synth import write_synthetic_dataset as w; "
+            "w(sys.argv[1], scenes=int(sys.argv[2]), samples=int(sys.argv[3]), seed=0, version=sys.argv[4], "
+            "results=False, sweeps=0, boxes_per_sample=35.0)")
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code, str(root), str(scenes), str(samples), VERSION], check=True, cwd=REPO)
+    print(f"wrote {root} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return root
+
+
+def _format1_code(into: Path, rev: str | None) -> str:
+    """Extract the last format-1 package (depthlabels/ of the commit before format 2) into ``into``."""
+    if rev is None:
+        gone = subprocess.run(["git", "rev-list", "-1", "HEAD", "--", "depthlabels/_store_layout.py"], cwd=REPO,
+                              capture_output=True, text=True, check=True).stdout.strip()
+        rev = f"{gone}^"
+    archive = subprocess.run(["git", "archive", rev, "depthlabels"], cwd=REPO, capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return rev
+
+
+def _format1(code_dir: Path, *args: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(code_dir)}
+    proc = subprocess.run([sys.executable, "-c", _FORMAT1, *args], cwd=code_dir, env=env, capture_output=True,
+                          text=True)
+    if proc.returncode:
+        raise SystemExit(f"format-1 {args[0]} failed:\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _disk(path: Path) -> tuple[int, int, int]:
+    """(files, apparent bytes, bytes of allocated blocks) of a directory tree."""
+    files = apparent = blocks = 0
+    for f in path.rglob("*"):
+        if f.is_file():
+            st = f.stat()
+            files += 1
+            apparent += st.st_size
+            blocks += st.st_blocks * 512
+    return files, apparent, blocks
+
+
+def _anchor(root: Path, config, count: int) -> float:
+    """Samples/s of load + targets in this process (nothing written), over ``count`` samples."""
+    from depthlabels.data import DETECTION_CLASSES, NuScenesTables, load_sample
+    from depthlabels.precompute import sample_targets
+
+    tables = NuScenesTables(root, VERSION)
+    tokens = tables.sample_tokens()[:count]
+    sample_targets(load_sample(tables, tokens[0], classes=DETECTION_CLASSES, min_points=None), config)
+    t0 = time.perf_counter()
+    for token in tokens:
+        sample_targets(load_sample(tables, token, classes=DETECTION_CLASSES, min_points=None), config)
+    return len(tokens) / (time.perf_counter() - t0)
+
+
+def _precompute2(root: Path, out: Path, config, workers: int) -> float:
+    from depthlabels.precompute import precompute
+
+    t0 = time.perf_counter()
+    precompute(root, VERSION, out, config=config, workers=workers)
+    return time.perf_counter() - t0
+
+
+def _reads2(path: Path, count: int) -> tuple[float, float]:
+    """Format-2 random dense reads per second, and the share of the crc32c in them."""
+    from depthlabels.store import _reader, _shards, open_targets
+
+    store = open_targets(path)
+    picks = np.random.default_rng(0).integers(0, len(store), count)
+    store[int(picks[0])]
+    t0 = time.perf_counter()
+    for i in picks:
+        store[int(i)]
+        store.boxes(int(i))
+    seconds = time.perf_counter() - t0
+    # the same reads again, collecting the stored chunks the checksum runs over
+    seen: list[bytes] = []
+    original = _reader.read_inner
+
+    def keep(fd, index, k):
+        data = original(fd, index, k)
+        seen.append(data)
+        return data
+
+    _reader.read_inner = keep
+    try:
+        for i in picks:
+            store[int(i)]
+            store.boxes(int(i))
+    finally:
+        _reader.read_inner = original
+    t0 = time.perf_counter()
+    for data in seen:
+        _shards.crc32c(data[:-4])
+    crc_seconds = time.perf_counter() - t0
+    return count / seconds, crc_seconds / seconds
+
+
+def _delivery(path: Path, count: int) -> float:
+    """Samples/s of geometry(i) + online object targets with a random PETR-style resize / crop / flip."""
+    import depthlabels as dl
+    from depthlabels.store import open_targets
+
+    store = open_targets(path)
+    config = dl.DepthConfig(stride=STRIDE)
+    size = (256, 704)
+    rng = np.random.default_rng(0)
+    picks = rng.integers(0, len(store), count)
+
+    def one(i: int) -> None:
+        g = store.geometry(i)
+        h0, w0 = (int(v) for v in g.image_sizes[0])
+        r = rng.uniform(0.386, 0.55)
+        new_h, new_w = int(h0 * r), int(w0 * r)
+        x0 = rng.uniform(0, max(new_w - size[1], 0))
+        y0 = max(new_h - size[0], 0)  # keep the bottom rows, as PETR does
+        steps = [dl.aug_resize(r), dl.aug_crop(x0, y0)]
+        if rng.random() < 0.5:
+            steps.append(dl.aug_hflip(size[1]))
+        aug = dl.compose_aug(*steps)
+        dl.object_depth_targets(g.boxes, dl.apply_image_aug(g.lidar2img, aug), size, config, labels=g.names,
+                                num_points=g.num_points, visibility=g.visibility)
+
+    one(int(picks[0]))
+    t0 = time.perf_counter()
+    for i in picks:
+        one(int(i))
+    return count / (time.perf_counter() - t0)
+
+
+def _rss(root: Path, out: Path, scenes: int, workers: int) -> dict:
+    proc = subprocess.run([sys.executable, "-c", _RSS, str(root), VERSION, str(out), str(scenes), str(workers)],
+                          cwd=REPO, capture_output=True, text=True)
+    if proc.returncode:
+        raise SystemExit(f"RSS run failed:\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", type=int, default=50, help="scenes (trainval: 850)")
+    parser.add_argument("--samples", type=int, default=40, help="samples per scene")
+    parser.add_argument("--anchor-samples", type=int, default=1000, help="samples timed for the compute-only anchor")
+    parser.add_argument("--reads", type=int, default=2000, help="random reads to time")
+    parser.add_argument("--format1-rev", default=None, help="git revision of the format-1 code [the commit before "
+                                                            "format 2]")
+    parser.add_argument("--out", type=Path, default=REPO / "out" / "bench-store")
+    parser.add_argument("--skip-rss", action="store_true", help="skip the parent-RSS runs")
+    args = parser.parse_args()
+
+    from depthlabels import DepthConfig
+
+    config = DepthConfig(stride=STRIDE)
+    args.out.mkdir(parents=True, exist_ok=True)
+    root = _dataset(args.out, args.scenes, args.samples)
+    n = args.scenes * args.samples
+    old_code = Path(tempfile.mkdtemp(prefix="format1-", dir=args.out))
+    rev = _format1_code(old_code, args.format1_rev)
+    stores = {name: args.out / f"{name}.zarr" for name in ("f1-w2", "f2-w2", "f2-w1")}
+    for path in stores.values():
+        if path.exists():
+            shutil.rmtree(path)
+    lock_leftovers = [p for p in args.out.glob("*.lock")]
+    for p in lock_leftovers:
+        p.unlink()
+
+    _format1(old_code, "warm", str(root), VERSION)
+    anchor = _anchor(root, config, min(args.anchor_samples, n))
+    f1_w2 = _format1(old_code, "precompute", str(root), VERSION, str(stores["f1-w2"]), str(STRIDE), "2")["seconds"]
+    f2_w2 = _precompute2(root, stores["f2-w2"], config, 2)
+    f2_w1 = _precompute2(root, stores["f2-w1"], config, 1)
+    disk1, disk2 = _disk(stores["f1-w2"]), _disk(stores["f2-w2"])
+    read1 = _format1(old_code, "read", str(stores["f1-w2"]), str(args.reads))["dense"]
+    read2, crc_share = _reads2(stores["f2-w2"], args.reads)
+    deliver = _delivery(stores["f2-w2"], args.reads)
+    rss = []
+    if not args.skip_rss:
+        for scenes in (max(1, args.scenes // 4), args.scenes):
+            out = args.out / f"rss-{scenes}.zarr"
+            if out.exists():
+                shutil.rmtree(out)
+            rss.append(_rss(root, out, scenes, 2))
+            shutil.rmtree(out)
+    shutil.rmtree(old_code, ignore_errors=True)
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"dataset {root}: {n} samples x 6 cameras, 1600x900, stride {STRIDE}; {cores} cores; format 1 = {rev}")
+    print(f"compute only (load + targets, {min(args.anchor_samples, n)} samples): {anchor:.1f} samples/s")
+    print(f"precompute --workers 2: format 1 {f1_w2:.1f} s, format 2 {f2_w2:.1f} s -> format 2 / format 1 wall "
+          f"time {f2_w2 / f1_w2:.2f} (want <= 1)")
+    print(f"precompute --workers 1, format 2: {f2_w1:.1f} s = {n / f2_w1:.1f} samples/s -> "
+          f"{n / f2_w1 / anchor:.2f} of compute only (want >= 0.6)")
+    for name, (files, apparent, blocks) in (("format 1", disk1), ("format 2", disk2)):
+        print(f"{name}: {files} files ({files / n:.4f} per sample, want <= 0.02), {apparent / 1e6:.1f} MB written, "
+              f"{blocks / 1e6:.1f} MB on disk (du / written {blocks / max(apparent, 1):.2f}, want <= 1.25)")
+    print(f"random dense reads + box rows: format 1 {read1:.0f} samples/s, format 2 (verified) {read2:.0f} "
+          f"samples/s -> {read2 / read1:.2f}x (want >= 2); checksums take {100 * crc_share:.1f}% of a format-2 "
+          "read (want <= 10%)")
+    print(f"training delivery (geometry + online targets, PETR aug, 6 cams, 256x704, stride {STRIDE}): "
+          f"{deliver:.0f} samples/s (want >= 5000) -> {deliver / read1:.1f}x format 1's dense read (want >= 6)")
+    for r in rss:
+        print(f"parent RSS beyond the tables, {r['samples']} samples: {(r['peak'] - r['base']) / 1e6:.1f} MB "
+              f"(base {r['base'] / 1e6:.0f} MB)")
+    if len(rss) == 2:
+        a, b = ((r["peak"] - r["base"]) for r in rss)
+        print(f"parent RSS growth x{rss[1]['samples'] / rss[0]['samples']:.0f} samples: {b / max(a, 1):.2f}x "
+              "(flat: ~1)")
+
+
+if __name__ == "__main__":
+    main()
