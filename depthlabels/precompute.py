@@ -1,10 +1,11 @@
 """Precompute object-wise depth targets for a whole nuScenes-format dataset into a zarr store.
 
-``precompute(dataroot, version, out, ...)`` reads the tables, creates (or resumes) the store,
-then fills it block by block: serially, in a local process pool (``workers=N``) or on a Dask
-distributed cluster (``dask_scheduler=ADDRESS``). Each worker opens the tables and the store
-itself and writes its own samples' chunks; ``done[i]`` is set after sample i's chunks, so a
-run killed at any moment and rerun gives the arrays of an uninterrupted run (docs/formats.md).
+``precompute(dataroot, version, out, ...)`` reads the tables, takes the store's writer lock,
+creates (or resumes and repairs) the store, then fills it shard by shard: serially, in a local
+process pool (``workers=N`` or ``"auto"``; the workers die with this process) or on a Dask
+distributed cluster (``dask_scheduler=ADDRESS``). A work unit is a whole shard: each worker
+opens the tables itself, writes the shard's files whole, then its done flags, so a run killed at
+any moment and rerun gives the arrays of an uninterrupted run (docs/formats.md).
 
 Per sample (:func:`sample_targets`): the reader's :class:`~depthlabels.data.info.SampleInfo`
 (boxes of the detection classes, every point count) → optional resize + crop of the camera
