@@ -22,8 +22,8 @@ def inspect_store(store, as_json, verify) -> None:
     fraction of foreground cells per camera (over the done samples)."""
     from depthlabels.store import open_targets, summarize_store
 
-    s = summarize_store(store)
-    damaged = open_targets(store).verify() if verify else {}
+    s = summarize_store(store, verify=verify)
+    damaged = s.damaged or {}
     attrs = s.attrs
     if as_json:
         doc = {
