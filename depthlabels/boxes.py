@@ -13,6 +13,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .config import RULES, DepthConfig
+from ._parse import parse_boxes, parse_image_size, parse_lidar2img
 from .errors import ConfigError
 from .geometry import invert_rigid, quaternion_to_rotation, transform_matrix
 
@@ -44,15 +45,6 @@ BOX_EDGES = np.array(
 )
 
 
-def _as_boxes(boxes: np.ndarray) -> np.ndarray:
-    arr = np.asarray(boxes, dtype=np.float64)
-    if arr.ndim == 1 and arr.size == 0:
-        arr = arr.reshape(0, 7)
-    if arr.ndim != 2 or arr.shape[1] < 7:
-        raise ConfigError(f"boxes: expected shape (N, 7) as [x, y, z, l, w, h, yaw], got {arr.shape}")
-    return np.ascontiguousarray(arr[:, :7])
-
-
 def box_corners(boxes: np.ndarray) -> np.ndarray:
     """The 8 corners of each box, in nuscenes-devkit ``Box.corners()`` order.
 
@@ -67,7 +59,7 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
         Corners 0-3 form the front face (+x of the box, the heading), 4-7 the back face;
         within a face: (+y, +z), (-y, +z), (-y, -z), (+y, -z).
     """
-    b = _as_boxes(boxes)
+    b = parse_boxes(boxes, allow_nonfinite=True)
     half = 0.5 * b[:, None, 3:6] * CORNER_SIGNS[None]  # (N, 8, 3): (l, w, h) along (x, y, z)
     cos, sin = np.cos(b[:, 6])[:, None], np.sin(b[:, 6])[:, None]
     out = np.empty_like(half)
@@ -127,7 +119,8 @@ def boxes_from_mmdet3d(bbox_3d: np.ndarray) -> np.ndarray:
     mmdet3d's nuScenes converter stores the gravity centre and the LiDAR-frame yaw (the
     post-1.0 coordinate convention); extra columns (velocity) are dropped.
     """
-    return _as_boxes(np.asarray(bbox_3d, dtype=np.float64).reshape(-1, np.shape(bbox_3d)[-1] if np.size(bbox_3d) else 7))
+    return parse_boxes(np.asarray(bbox_3d, dtype=np.float64).reshape(-1, np.shape(bbox_3d)[-1] if np.size(bbox_3d) else 7),
+                       "bbox_3d", allow_nonfinite=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,15 +141,6 @@ class Boxes2D:
     uv: np.ndarray
     valid: np.ndarray
     depth: np.ndarray
-
-
-def _as_cameras(lidar2img: np.ndarray) -> np.ndarray:
-    t = np.asarray(lidar2img, dtype=np.float64)
-    if t.ndim == 2:
-        t = t[None]
-    if t.ndim != 3 or t.shape[-1] != 4 or t.shape[-2] not in (3, 4):
-        raise ConfigError(f"lidar2img: expected shape (M, 4, 4) or (M, 3, 4), got {np.shape(lidar2img)}")
-    return np.ascontiguousarray(t[:, :3, :])
 
 
 def _kernels():
@@ -199,11 +183,9 @@ def boxes_2d(
     rule = rule or config.rule
     if rule not in RULES:
         raise ConfigError(f"boxes_2d: rule must be one of {RULES}, got {rule!r}")
-    b = _as_boxes(boxes)
-    t = _as_cameras(lidar2img)
-    height, width = int(image_size[0]), int(image_size[1])
-    if height <= 0 or width <= 0:
-        raise ConfigError(f"image_size: expected positive (H, W), got {tuple(image_size)!r}")
+    b = parse_boxes(boxes, allow_nonfinite=True)
+    t = parse_lidar2img(lidar2img)
+    height, width = parse_image_size(image_size)
     finite = np.all(np.isfinite(b), axis=1)
     if rule == "devkit":
         uv, valid, depth = _boxes2d_devkit(box_corners(b), b[:, :3], t, width, height)

@@ -12,6 +12,7 @@ import json
 import math
 from typing import Any, Mapping
 
+from ._parse import parse_image_size
 from .errors import ConfigError
 
 __all__ = ["DepthConfig", "MODES", "RULES", "PIXEL_RULES", "PRESETS"]
@@ -100,10 +101,7 @@ class DepthConfig:
         if isinstance(self.stride, bool) or not isinstance(self.stride, int) or self.stride < 1:
             raise bad("stride", "a positive integer", self.stride)
         if self.output_size is not None:
-            size = tuple(self.output_size)
-            if len(size) != 2 or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size):
-                raise bad("output_size", "None or (H_out, W_out) positive integers", self.output_size)
-            object.__setattr__(self, "output_size", size)
+            object.__setattr__(self, "output_size", parse_image_size(self.output_size, "DepthConfig.output_size"))
         if isinstance(self.min_points, bool) or not isinstance(self.min_points, int) or self.min_points < 0:
             raise bad("min_points", "a non-negative integer", self.min_points)
         for name in ("classes", "visibilities"):
@@ -163,9 +161,7 @@ class DepthConfig:
         stride-s feature map whose last row/column may cover padding — or floor() of those with
         ``output_rounding="floor"``. With ``output_size``: (H_out, W_out, H/H_out, W/W_out).
         """
-        height, width = int(image_size[0]), int(image_size[1])
-        if height <= 0 or width <= 0:
-            raise ConfigError(f"image_size: expected positive (H, W) pixels, got {tuple(image_size)!r}")
+        height, width = parse_image_size(image_size)
         if self.output_size is not None:
             out_h, out_w = self.output_size
             return out_h, out_w, height / out_h, width / out_w

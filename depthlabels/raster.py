@@ -20,8 +20,9 @@ from typing import Sequence
 import numba
 import numpy as np
 
+from ._parse import parse_boxes, parse_image_size, parse_lidar2img, parse_points
 from .config import PIXEL_RULES, DepthConfig
-from .errors import ConfigError, DepthLabelsError
+from .errors import ConfigError
 
 __all__ = [
     "output_geometry",
@@ -95,16 +96,6 @@ def _parse_out_shape(out_shape: object) -> tuple[int, int, float, float]:
     return int(h_out), int(w_out), float(cell_h), float(cell_w)
 
 
-def _parse_image_size(image_size: object) -> tuple[int, int]:
-    try:
-        height, width = (int(v) for v in image_size)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
-        raise ConfigError(f"image_size: expected (H, W) pixels, got {image_size!r}") from None
-    if height <= 0 or width <= 0:
-        raise ConfigError(f"image_size: expected positive (H, W) pixels, got {image_size!r}")
-    return height, width
-
-
 def _parse_depth_range(depth_min: object, depth_max: object) -> tuple[float, float]:
     for name, value in (("depth_min", depth_min), ("depth_max", depth_max)):
         if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
@@ -119,31 +110,8 @@ def _array(value: object, name: str, dtype: type, shape: tuple) -> np.ndarray:
     arr = np.ascontiguousarray(value, dtype=dtype)
     if arr.shape != shape and (arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape))):
         want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-        raise DepthLabelsError(f"{name}: expected shape {want}, got {np.shape(value)}")
+        raise ConfigError(f"{name}: expected shape {want}, got {np.shape(value)}")
     return arr
-
-
-def _cameras(lidar2img: object) -> np.ndarray:
-    t = np.asarray(lidar2img, dtype=np.float64)
-    if t.ndim == 2:
-        t = t[None]
-    if t.ndim != 3 or t.shape[2] != 4 or t.shape[1] not in (3, 4):
-        raise DepthLabelsError(f"lidar2img: expected shape (M, 4, 4) or (M, 3, 4), got {np.shape(lidar2img)}")
-    return np.ascontiguousarray(t[:, :3, :])
-
-
-def _points(points: object) -> np.ndarray:
-    p = np.asarray(points)
-    if p.ndim != 2 or p.shape[1] < 3:
-        raise DepthLabelsError(f"points: expected shape (P, 3+) LiDAR-frame x, y, z, got {np.shape(points)}")
-    return np.ascontiguousarray(p[:, :3], dtype=np.float64)
-
-
-def _boxes3d(boxes: object) -> np.ndarray:
-    b = np.asarray(boxes, dtype=np.float64)
-    if b.ndim != 2 or b.shape[1] < 7:
-        raise DepthLabelsError(f"boxes: expected shape (N, 7+) [x, y, z, l, w, h, yaw], got {np.shape(boxes)}")
-    return np.ascontiguousarray(b[:, :7])
 
 
 # -- kernels -----------------------------------------------------------------------------------
@@ -402,7 +370,7 @@ def rasterize_boxes(
     h_out, w_out, cell_h, cell_w = _parse_out_shape(out_shape)
     uv = np.ascontiguousarray(boxes2d, dtype=np.float64)
     if uv.ndim != 3 or uv.shape[2] != 4:
-        raise DepthLabelsError(f"boxes2d: expected shape (M, N, 4) [u1, v1, u2, v2], got {np.shape(boxes2d)}")
+        raise ConfigError(f"boxes2d: expected shape (M, N, 4) [u1, v1, u2, v2], got {np.shape(boxes2d)}")
     m, n = uv.shape[0], uv.shape[1]
     depth_in = _array(box_depth, "box_depth", np.float64, (m, n))
     valid_in = _array(valid, "valid", np.bool_, (m, n))
@@ -449,10 +417,10 @@ def lidar_depth_map(
         Minimum depth (m) per cell; 0 = no point.
     """
     h_out, w_out, cell_h, cell_w = _parse_out_shape(out_shape)
-    img_h, img_w = _parse_image_size(image_size)
+    img_h, img_w = parse_image_size(image_size)
     lo, hi = _parse_depth_range(depth_min, depth_max)
-    pts = _points(points)
-    cams = _cameras(lidar2img)
+    pts = parse_points(points)
+    cams = parse_lidar2img(lidar2img)
     out = np.zeros((cams.shape[0], h_out, w_out), np.float32)
     if cams.shape[0] and pts.shape[0]:
         _lidar_depth_kernel(pts, cams, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
@@ -480,8 +448,8 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     >>> points_in_boxes([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]], [[0, 0, 0, 2, 1, 1, 0.0]])
     array([ 0, -1], dtype=int32)
     """
-    pts = _points(points)
-    b = _boxes3d(boxes)
+    pts = parse_points(points)
+    b = parse_boxes(boxes, allow_nonfinite=True)
     out = np.full(pts.shape[0], -1, np.int32)
     if pts.shape[0] and b.shape[0]:
         _points_in_boxes_kernel(pts, b, out)
@@ -532,26 +500,26 @@ def object_lidar_depth(
     ndarray of shape (M, H_out, W_out), float32
     """
     h_out, w_out, cell_h, cell_w = _parse_out_shape(out_shape)
-    img_h, img_w = _parse_image_size(image_size)
+    img_h, img_w = parse_image_size(image_size)
     lo, hi = _parse_depth_range(depth_min, depth_max)
-    cams = _cameras(lidar2img)
+    cams = parse_lidar2img(lidar2img)
     m = cams.shape[0]
     dep = _array(depth, "depth", np.float32, (m, h_out, w_out))
     own = _array(owner, "owner", np.int32, (m, h_out, w_out))
-    pts = _points(points)
-    b = _boxes3d(boxes)
+    pts = parse_points(points)
+    b = parse_boxes(boxes, allow_nonfinite=True)
     if box_index is None:
         index = np.arange(b.shape[0], dtype=np.int64)
     else:
         index = _array(box_index, "box_index", np.int64, (None,))
         if index.size and (index.min() < 0 or index.max() >= b.shape[0]):
-            raise DepthLabelsError(f"box_index: values must be rows of boxes (0..{b.shape[0] - 1}), "
+            raise ConfigError(f"box_index: values must be rows of boxes (0..{b.shape[0] - 1}), "
                                    f"got range [{index.min()}, {index.max()}]")
     top = int(own.max()) if own.size else -1
     if top >= index.shape[0]:
-        raise DepthLabelsError(f"owner: value {top} has no box (boxes / box_index has {index.shape[0]} entries)")
+        raise ConfigError(f"owner: value {top} has no box (boxes / box_index has {index.shape[0]} entries)")
     if own.size and int(own.min()) < -1:
-        raise DepthLabelsError(f"owner: expected -1 (background) or a box index, got {int(own.min())}")
+        raise ConfigError(f"owner: expected -1 (background) or a box index, got {int(own.min())}")
     out = dep.copy()
     if m and pts.shape[0] and top >= 0:
         _object_lidar_kernel(own, index, b, pts, cams, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)

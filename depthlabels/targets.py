@@ -13,7 +13,8 @@ import numpy as np
 
 from ._box_kernels import RULE_CODE
 from ._targets_kernel import targets_kernel
-from .boxes import Boxes2D, _as_boxes, _as_cameras, boxes_2d, select_boxes
+from ._parse import parse_boxes, parse_image_size, parse_lidar2img
+from .boxes import Boxes2D, boxes_2d, select_boxes
 from .config import DepthConfig
 from .discretize import _MODE_CODE, _constants, discretize
 from .errors import ConfigError
@@ -80,18 +81,6 @@ def parse_targets(targets: Iterable[str] | str) -> tuple[str, ...]:
     return tuple(k for k in TARGET_KINDS if k == "objects" or k in kinds)
 
 
-def _image_size_from(value: Any) -> tuple[int, int]:
-    """(H, W) from ``(H, W)``, ``(H, W, C)`` or a per-camera list of those (all equal)."""
-    arr = np.asarray(value)
-    if arr.ndim == 2:
-        if not np.all(arr[:, :2] == arr[0, :2]):
-            raise ConfigError(f"img_shape: cameras of different sizes are not supported, got {arr.tolist()}")
-        arr = arr[0]
-    if arr.ndim != 1 or arr.size < 2:
-        raise ConfigError(f"image size: expected (H, W), got {value!r}")
-    return int(arr[0]), int(arr[1])
-
-
 def _from_results_dict(results: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, tuple[int, int], dict]:
     """Unpack an mmdet3d-style pipeline ``results`` dict."""
     missing = [k for k in ("gt_bboxes_3d", "lidar2img") if k not in results]
@@ -107,7 +96,8 @@ def _from_results_dict(results: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarr
     if "gt_labels_3d" in results and "class_names" in results:
         names = np.asarray(results["class_names"], dtype=str)
         extras["labels"] = names[np.asarray(results["gt_labels_3d"], dtype=np.int64)]
-    return boxes, np.stack([np.asarray(t, dtype=np.float64) for t in results["lidar2img"]]), _image_size_from(shape), extras
+    lidar2img = np.stack([np.asarray(t, dtype=np.float64) for t in results["lidar2img"]])
+    return boxes, lidar2img, parse_image_size(shape, "img_shape", image_shape=True), extras
 
 
 def object_depth_targets(
@@ -162,9 +152,9 @@ def object_depth_targets(
         labels = extras.get("labels", labels)
     if lidar2img is None or image_size is None:
         raise ConfigError("object_depth_targets: lidar2img and image_size are required with an array of boxes")
-    b = _as_boxes(boxes)
-    cams = _as_cameras(lidar2img)  # (M, 3, 4), contiguous
-    height, width = int(image_size[0]), int(image_size[1])
+    b = parse_boxes(boxes, allow_nonfinite=True)
+    cams = parse_lidar2img(lidar2img)
+    height, width = parse_image_size(image_size)
     out_shape = config.output_shape((height, width))
 
     keep = select_boxes(config, len(b), labels=labels, num_points=num_points, visibility=visibility)
