@@ -17,7 +17,8 @@ from cli._options import library_errors_exit_2
 def gt(dataroot, version, split, out, no_cameras):
     """Write the evaluation's ground truth of a split (boxes, velocities, num_pts, ego translation,
     bike racks, LiDAR pose, camera centres) so that `depthlabels eval --gt` needs no tables."""
-    from depthlabels.eval.groundtruth import load_gt, write_gt_json
+    from depthlabels.eval.groundtruth import load_gt
+    from depthlabels.eval.gt_json import write_gt_json
 
     truth = load_gt(dataroot, version, split, cameras=not no_cameras)
     path = write_gt_json(truth, out)

@@ -64,7 +64,7 @@ _LAZY = {
     # evaluation (devkit-exact nuScenes metrics) and head decoding
     "evaluate": "eval",
     "load_results": "eval",
-    "decode_outputs": "head",
+    "decode_outputs": "eval.head",
     # synthetic nuScenes-format data
     "write_synthetic_dataset": "data.synth",
 }

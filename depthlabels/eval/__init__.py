@@ -1,12 +1,14 @@
 """nuScenes detection evaluation, identical to nuscenes-devkit 1.2.0's ``DetectionEval``.
 
-The pipeline (one module each): :mod:`.config` (settings and class rules),
-:mod:`.loaders` (results JSON → arrays, validated), :mod:`.groundtruth` (GT from the tables or
-a GT JSON file), :mod:`.filters` (class range, zero points, bike racks), :mod:`.matching`
-(numba greedy matching), :mod:`.metrics` (PR curves, AP, TP errors, NDS), :mod:`.driver`
-(``evaluate``), :mod:`.report` (JSON files and the printed table); analyses on top:
-:mod:`.distance` (per-distance bins), :mod:`.rays` (false positives along the viewing ray),
-:mod:`.conventions` (swapped w/l, yaw offsets, LiDAR-frame files), :mod:`.plots` (PNG curves).
+The pipeline (one module each): :mod:`.config` (settings and class rules), :mod:`.containers`
+(the box and ground-truth arrays), :mod:`.loaders` (results JSON → arrays, validated),
+:mod:`.groundtruth` (GT from the tables, decoded by :mod:`.annotation_columns`), :mod:`.gt_json`
+(the table-free GT file), :mod:`.filters` (class range, zero points, bike racks),
+:mod:`.matching` (numba greedy matching), :mod:`.metrics` (PR curves, AP, TP errors, NDS),
+:mod:`.driver` (``evaluate``), :mod:`.report` (JSON files and the printed table); analyses on
+top: :mod:`.distance` (per-distance bins), :mod:`.rays` (false positives along the viewing ray),
+:mod:`.conventions` (swapped w/l, yaw offsets, LiDAR-frame files), :mod:`.plots` (PNG curves);
+and :mod:`.head`, which decodes a DETR-style head's raw outputs into a results file.
 
 Examples
 --------
@@ -23,17 +25,15 @@ from .._lazy import lazy_exports
 _LAZY = {
     "DetectionConfig": "config",
     "load_config": "config",
-    "DETECTION_NAMES": "config",
-    "ATTRIBUTE_NAMES": "config",
     "TP_METRICS": "config",
-    "EvalBoxes": "data",
-    "GroundTruth": "data",
+    "EvalBoxes": "containers",
+    "GroundTruth": "containers",
     "load_results": "loaders",
     "parse_results": "loaders",
     "load_gt": "groundtruth",
     "gt_from_tables": "groundtruth",
-    "read_gt_json": "groundtruth",
-    "write_gt_json": "groundtruth",
+    "read_gt_json": "gt_json",
+    "write_gt_json": "gt_json",
     "evaluate": "driver",
     "EvalResult": "driver",
     "MetricData": "metrics",
@@ -44,6 +44,7 @@ _LAZY = {
     "ray_analysis": "rays",
     "check_conventions": "conventions",
     "write_plots": "plots",
+    "decode_outputs": "head",
 }
 
 __all__ = sorted(_LAZY)

@@ -15,26 +15,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-from ..data.categories import CATEGORY_TO_DETECTION, DETECTION_CLASSES
+from ..data.categories import DETECTION_CLASSES
 from ..errors import ConfigError
 
 __all__ = [
     "DetectionConfig",
     "load_config",
-    "DETECTION_NAMES",
-    "ATTRIBUTE_NAMES",
-    "CLASS_ATTRIBUTES",
-    "CATEGORY_TO_DETECTION",
     "BIKE_RACK_CATEGORY",
     "TP_METRICS",
     "DEVKIT_TP_NAMES",
 ]
-
-#: The ten nuScenes detection classes, in the devkit's order (category mapping: depthlabels.data.categories).
-DETECTION_NAMES: tuple[str, ...] = DETECTION_CLASSES
-
-# The class and attribute tables are the dataset's (depthlabels.data.categories); re-exported here.
-from ..data.categories import ATTRIBUTE_NAMES, CLASS_ATTRIBUTES  # noqa: E402
 
 #: Category whose boxes remove the bicycles and motorcycles inside them from the evaluation.
 BIKE_RACK_CATEGORY = "static_object.bicycle_rack"
@@ -104,8 +94,8 @@ class DetectionConfig:
         def bad(field: str, expected: str, got: Any) -> ConfigError:
             return ConfigError(f"DetectionConfig.{field}: expected {expected}, got {got!r}")
 
-        if not isinstance(self.class_range, Mapping) or set(self.class_range) != set(DETECTION_NAMES):
-            raise bad("class_range", f"a mapping with exactly the keys {list(DETECTION_NAMES)}", self.class_range)
+        if not isinstance(self.class_range, Mapping) or set(self.class_range) != set(DETECTION_CLASSES):
+            raise bad("class_range", f"a mapping with exactly the keys {list(DETECTION_CLASSES)}", self.class_range)
         for name, rng in self.class_range.items():
             if isinstance(rng, bool) or not isinstance(rng, (int, float)) or not rng > 0:
                 raise bad(f"class_range[{name!r}]", "a positive number (m)", rng)
@@ -127,10 +117,10 @@ class DetectionConfig:
         if not isinstance(self.mean_ap_weight, (int, float)) or self.mean_ap_weight < 0:
             raise bad("mean_ap_weight", "a non-negative number", self.mean_ap_weight)
         for name, metrics in self.ignored_tp_metrics.items():
-            if name not in DETECTION_NAMES or not set(metrics) <= set(TP_METRICS):
+            if name not in DETECTION_CLASSES or not set(metrics) <= set(TP_METRICS):
                 raise bad("ignored_tp_metrics", f"class -> subset of {list(TP_METRICS)}", {name: metrics})
         for name, period in self.yaw_period.items():
-            if name not in DETECTION_NAMES or not period > 0:
+            if name not in DETECTION_CLASSES or not period > 0:
                 raise bad("yaw_period", "class -> positive period (rad)", {name: period})
         object.__setattr__(self, "class_range", dict(self.class_range))
         object.__setattr__(self, "ignored_tp_metrics", {k: tuple(v) for k, v in self.ignored_tp_metrics.items()})

@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from ..geometry import yaw_from_quaternion
-from .config import DETECTION_NAMES
+from ..data.categories import DETECTION_CLASSES
 from .driver import EvalResult, match_classes
 from .filters import filter_mask
 from .matching import pair_errors
@@ -47,7 +47,7 @@ def _pairs(result: EvalResult):
         hit = m.gt_index[t] >= 0
         p.append(m.pred_index[hit])
         g.append(m.gt_index[t][hit])
-        c.append(np.full(int(hit.sum()), DETECTION_NAMES.index(name), np.int64))
+        c.append(np.full(int(hit.sum()), DETECTION_CLASSES.index(name), np.int64))
     if not p:
         z = np.zeros(0, np.int64)
         return z, z, z
@@ -61,7 +61,7 @@ def _mean_errors(result, p, g, codes, size, yaw_offset):
     pred_yaw = yaw_from_quaternion(preds.rotation[p]) + yaw_offset
     gt_yaw = yaw_from_quaternion(gt.rotation[g])
     for code in np.unique(codes):
-        name = DETECTION_NAMES[code]
+        name = DETECTION_CLASSES[code]
         k = codes == code
         _, _, scale, orient = pair_errors(
             preds.translation[p[k], :2], gt.translation[g[k], :2], preds.velocity[p[k]], gt.velocity[g[k]],

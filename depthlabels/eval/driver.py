@@ -18,8 +18,9 @@ import numpy as np
 
 from ..errors import ResultsError
 from ..geometry import yaw_from_quaternion
-from .config import DETECTION_NAMES, DetectionConfig, load_config
-from .data import EvalBoxes, GroundTruth
+from ..data.categories import DETECTION_CLASSES
+from .config import DetectionConfig, load_config
+from .containers import EvalBoxes, GroundTruth
 from .filters import filter_mask
 from .matching import greedy_match, load_kernels, pair_errors, sort_order
 from .metrics import MetricData, accumulate, summarize
@@ -152,7 +153,7 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
     matches : dict of class to ClassMatches
     """
     ths = config.dist_ths
-    codes = np.arange(len(DETECTION_NAMES) + 1)
+    codes = np.arange(len(DETECTION_CLASSES) + 1)
     # rows of each class, in row order (a stable sort): the devkit's flat order within the class
     pred_by_label = np.argsort(preds.label, kind="stable")
     pred_bounds = np.searchsorted(preds.label[pred_by_label], codes)
@@ -161,7 +162,7 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
     metric_data: dict = {}
     matches: dict = {}
     for name in config.class_names:
-        code = DETECTION_NAMES.index(name)
+        code = DETECTION_CLASSES.index(name)
         gi = gt_by_label[gt_bounds[code]:gt_bounds[code + 1]]
         pi = pred_by_label[pred_bounds[code]:pred_bounds[code + 1]]
         npos = int(gi.size)

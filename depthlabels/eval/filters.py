@@ -15,14 +15,15 @@ import logging
 import numpy as np
 
 from ..geometry import quaternion_to_rotation
-from .config import DETECTION_NAMES, DetectionConfig
-from .data import EvalBoxes, GroundTruth
+from ..data.categories import DETECTION_CLASSES
+from .config import DetectionConfig
+from .containers import EvalBoxes, GroundTruth
 
 __all__ = ["ego_distance", "in_bike_rack", "filter_mask", "FilterCounts"]
 
 log = logging.getLogger(__name__)
 
-_CYCLES = np.array([DETECTION_NAMES.index("bicycle"), DETECTION_NAMES.index("motorcycle")], dtype=np.int16)
+_CYCLES = np.array([DETECTION_CLASSES.index("bicycle"), DETECTION_CLASSES.index("motorcycle")], dtype=np.int16)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +136,7 @@ def filter_mask(boxes: EvalBoxes, gt_sample: np.ndarray, gt: GroundTruth,
     keep : ndarray of shape (N,), bool
     counts : FilterCounts
     """
-    ranges = np.array([config.class_range[name] for name in DETECTION_NAMES], dtype=np.float64)
+    ranges = np.array([config.class_range[name] for name in DETECTION_CLASSES], dtype=np.float64)
     dist = ego_distance(boxes.translation, gt.ego_translation[gt_sample])
     keep = dist < ranges[boxes.label]
     after_distance = int(keep.sum())

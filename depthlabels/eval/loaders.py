@@ -24,7 +24,6 @@ mapped.
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import mmap
@@ -35,8 +34,10 @@ import msgspec
 import numpy as np
 
 from ..errors import ResultsError
-from .config import ATTRIBUTE_NAMES, CLASS_ATTRIBUTES, DETECTION_NAMES, DetectionConfig
-from .data import EvalBoxes, gc_paused
+from ..data.categories import ATTRIBUTE_NAMES, CLASS_ATTRIBUTES, DETECTION_CLASSES
+from ._bulk import gc_paused, stack_rows
+from .config import DetectionConfig
+from .containers import EvalBoxes
 
 __all__ = ["load_results", "parse_results", "QUATERNION_NORM_TOL"]
 
@@ -47,11 +48,11 @@ _REQUIRED = (
     "sample_token", "translation", "size", "rotation", "velocity",
     "detection_name", "detection_score", "attribute_name",
 )
-_LABEL = {name: i for i, name in enumerate(DETECTION_NAMES)}
+_LABEL = {name: i for i, name in enumerate(DETECTION_CLASSES)}
 _ATTR = {name: i for i, name in enumerate(ATTRIBUTE_NAMES)}
 _ATTR[""] = -1
 # allowed[label, attr + 1]: whether a class may carry an attribute ("" always may)
-_ALLOWED = np.zeros((len(DETECTION_NAMES), len(ATTRIBUTE_NAMES) + 1), dtype=bool)
+_ALLOWED = np.zeros((len(DETECTION_CLASSES), len(ATTRIBUTE_NAMES) + 1), dtype=bool)
 _ALLOWED[:, 0] = True
 for _name, _attrs in CLASS_ATTRIBUTES.items():
     for _a in _attrs:
@@ -140,7 +141,7 @@ def _check_box(box: Any, token: str, index: int, where: str) -> tuple:
     name = box["detection_name"]
     if name not in _LABEL:
         raise ResultsError(f"{where}, field 'detection_name': unknown class {name!r}, expected one of "
-                           f"{list(DETECTION_NAMES)}")
+                           f"{list(DETECTION_CLASSES)}")
     score = box["detection_score"]
     if not _is_number(score) or not math.isfinite(score):
         raise ResultsError(f"{where}, field 'detection_score': expected a finite number, got {score!r}")
@@ -202,12 +203,6 @@ class _Top(msgspec.Struct):
 
 _SAMPLE_DECODER = msgspec.json.Decoder(list[_Box])
 _TOP_DECODER = msgspec.json.Decoder(_Top)
-
-
-def stack_rows(rows: list, width: int) -> np.ndarray:
-    """(N, width) float64 from N tuples of ``width`` numbers (faster than ``np.array`` on tuples)."""
-    flat = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.float64, count=len(rows) * width)
-    return flat.reshape(len(rows), width)
 
 
 _CHUNK_DECODER = msgspec.json.Decoder(list[list[_Box]])

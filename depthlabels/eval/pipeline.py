@@ -82,7 +82,7 @@ def run_evaluation(
 
         distance_bins = parse_bins(distance_bins)  # fail before the (slow) loading
     if gt_json is not None:
-        from .groundtruth import read_gt_json
+        from .gt_json import read_gt_json
 
         gt = read_gt_json(gt_json)
         split_name = gt.source.get("split")

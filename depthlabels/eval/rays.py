@@ -25,7 +25,7 @@ import numba
 import numpy as np
 
 from ..errors import ConfigError
-from .config import DETECTION_NAMES
+from ..data.categories import DETECTION_CLASSES
 from .driver import EvalResult
 
 __all__ = ["ray_analysis", "ray_false_positives"]
@@ -109,7 +109,7 @@ def ray_false_positives(result: EvalResult, class_name: str, *, angle_tol_deg: f
     t = config.dist_ths.index(threshold)
     m = result.matches[class_name]
     fp_rows = m.pred_index[m.gt_index[t] < 0] if m.pred_index.size else np.zeros(0, np.int64)
-    code = DETECTION_NAMES.index(class_name)
+    code = DETECTION_CLASSES.index(class_name)
     gi = np.flatnonzero(result.gt.label == code)
     if fp_rows.size == 0 or gi.size == 0:
         return fp_rows, np.full(fp_rows.size, -1, np.int64), np.full(fp_rows.size, np.inf)

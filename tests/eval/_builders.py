@@ -7,8 +7,8 @@ from typing import Sequence
 
 import numpy as np
 
-from depthlabels.eval.config import ATTRIBUTE_NAMES, DETECTION_NAMES
-from depthlabels.eval.data import EvalBoxes, GroundTruth
+from depthlabels.data.categories import ATTRIBUTE_NAMES, DETECTION_CLASSES
+from depthlabels.eval.containers import EvalBoxes, GroundTruth
 
 
 def quat(yaw: float) -> list[float]:
@@ -27,7 +27,7 @@ def boxes(tokens: Sequence[str], rows: Sequence[dict], *, gt: bool = False) -> E
         size=np.array([r.get("size", (2.0, 4.5, 1.6)) for r in rows], float).reshape(n, 3),
         rotation=np.array([quat(r.get("yaw", 0.0)) for r in rows], float).reshape(n, 4),
         velocity=np.array([r.get("v", (0.0, 0.0)) for r in rows], float).reshape(n, 2),
-        label=np.array([DETECTION_NAMES.index(r.get("name", "car")) for r in rows], np.int16),
+        label=np.array([DETECTION_CLASSES.index(r.get("name", "car")) for r in rows], np.int16),
         attribute=np.array([ATTRIBUTE_NAMES.index(r["attr"]) if r.get("attr") else -1 for r in rows], np.int8),
         score=np.array([r.get("score", -1.0 if gt else 0.5) for r in rows], float),
         num_pts=np.array([r.get("pts", 10 if gt else -1) for r in rows], np.int64),

@@ -8,11 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from depthlabels.data.categories import CATEGORY_TO_DETECTION
+from depthlabels.data.categories import CATEGORY_TO_DETECTION, DETECTION_CLASSES
 from depthlabels.data.nuscenes import NuScenesTables
 from depthlabels.errors import DatasetError
 from depthlabels.eval import gt_from_tables, read_gt_json, write_gt_json
-from depthlabels.eval.config import DETECTION_NAMES
 
 
 def test_gt_from_tables_reads_what_the_devkit_reads(synth_root, synth_gt):
@@ -32,7 +31,7 @@ def test_gt_from_tables_reads_what_the_devkit_reads(synth_root, synth_gt):
             det = CATEGORY_TO_DETECTION.get(name)
             if det is None:
                 continue
-            assert b.sample[row] == s and DETECTION_NAMES[b.label[row]] == det
+            assert b.sample[row] == s and DETECTION_CLASSES[b.label[row]] == det
             assert b.translation[row].tolist() == list(ann["translation"])
             assert b.size[row].tolist() == list(ann["size"]) and b.rotation[row].tolist() == list(ann["rotation"])
             assert b.num_pts[row] == ann["num_lidar_pts"] + ann["num_radar_pts"]

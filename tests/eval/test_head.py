@@ -12,7 +12,7 @@ from depthlabels.eval import evaluate, load_results
 from depthlabels.eval.config import TP_METRICS, load_config
 from depthlabels.eval.filters import filter_mask
 from depthlabels.geometry import yaw_from_quaternion
-from depthlabels.head import (
+from depthlabels.eval.head import (
     PETR_CLASS_NAMES, decode_outputs, default_attributes, encode_boxes, to_results, write_results,
 )
 

@@ -209,7 +209,7 @@ def test_eval_boxes_checks_shapes_and_grouping():
     import pytest
 
     from depthlabels.errors import ConfigError
-    from depthlabels.eval.data import EvalBoxes
+    from depthlabels.eval.containers import EvalBoxes
 
     ok = EvalBoxes.empty(("a", "b"))
     two = dict(sample=np.array([1, 0]), translation=np.zeros((2, 3)), size=np.ones((2, 3)),

@@ -7,47 +7,15 @@ ties in the matching.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import gc
 from typing import Sequence
 
 import numpy as np
 
+from ..data.categories import ATTRIBUTE_NAMES, DETECTION_CLASSES
 from ..errors import ConfigError
 
-from .config import ATTRIBUTE_NAMES, DETECTION_NAMES
-
-__all__ = ["EvalBoxes", "GroundTruth", "label_codes", "attribute_codes", "gc_paused"]
-
-
-@contextlib.contextmanager
-def gc_paused():
-    """Pause the cyclic garbage collector while a loader builds (and drops) many small containers.
-
-    Bulk decoding creates hundreds of thousands of tuples that the collector would scan
-    repeatedly, for nothing: none of them forms a cycle. The previous state is restored.
-    """
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
-
-
-def label_codes(names: Sequence[str]) -> np.ndarray:
-    """Detection names → int16 codes (index in ``DETECTION_NAMES``); unknown names → -1."""
-    lookup = {name: i for i, name in enumerate(DETECTION_NAMES)}
-    return np.fromiter((lookup.get(n, -1) for n in names), dtype=np.int16, count=len(names))
-
-
-def attribute_codes(names: Sequence[str]) -> np.ndarray:
-    """Attribute names → int8 codes (index in ``ATTRIBUTE_NAMES``); ``""`` → -1, unknown → -2."""
-    lookup = {name: i for i, name in enumerate(ATTRIBUTE_NAMES)}
-    lookup[""] = -1
-    return np.fromiter((lookup.get(n, -2) for n in names), dtype=np.int8, count=len(names))
+__all__ = ["EvalBoxes", "GroundTruth"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -69,7 +37,7 @@ class EvalBoxes:
     velocity : ndarray of shape (N, 2), float64
         ``(vx, vy)`` in m/s, global frame; NaN where unknown.
     label : ndarray of shape (N,), int16
-        Index in ``DETECTION_NAMES``.
+        Index in ``DETECTION_CLASSES``.
     attribute : ndarray of shape (N,), int8
         Index in ``ATTRIBUTE_NAMES``; -1 = no attribute (``""``).
     score : ndarray of shape (N,), float64
@@ -127,7 +95,7 @@ class EvalBoxes:
 
     def detection_names(self) -> list[str]:
         """Per box, its detection name."""
-        return [DETECTION_NAMES[i] for i in self.label]
+        return [DETECTION_CLASSES[i] for i in self.label]
 
     def attribute_names(self) -> list[str]:
         """Per box, its attribute name (``""`` for none)."""

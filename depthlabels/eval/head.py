@@ -31,9 +31,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .errors import ConfigError
-from .data.categories import CAMERA_ONLY_META, PETR_CLASS_NAMES
-from .geometry import quaternion_multiply, rotation_to_quaternion
+from ..data.categories import CAMERA_ONLY_META, DETECTION_CLASSES, PETR_CLASS_NAMES
+from ..errors import ConfigError
+from ..geometry import quaternion_multiply, rotation_to_quaternion
 
 __all__ = [
     "PETR_CLASS_NAMES",
@@ -261,16 +261,14 @@ def to_results(
         ``sample_token, translation, size (w, l, h), rotation (w, x, y, z), velocity,
         detection_name, detection_score, attribute_name`` per box, in score order.
     """
-    from .eval.config import DETECTION_NAMES
-
     l2e = np.asarray(lidar2ego, dtype=np.float64)
     e2g = np.asarray(ego2global, dtype=np.float64)
     if l2e.shape != (4, 4) or e2g.shape != (4, 4):
         raise ConfigError(f"lidar2ego / ego2global: expected 4x4 matrices, got {l2e.shape} and {e2g.shape}")
     names = [detections.class_names[i] for i in detections.labels]
-    unknown = sorted(set(names) - set(DETECTION_NAMES))
+    unknown = sorted(set(names) - set(DETECTION_CLASSES))
     if unknown:
-        raise ConfigError(f"class_names: {unknown} are not nuScenes detection names {list(DETECTION_NAMES)}")
+        raise ConfigError(f"class_names: {unknown} are not nuScenes detection names {list(DETECTION_CLASSES)}")
     b = detections.boxes
     centre_ego = b[:, :3] @ l2e[:3, :3].T + l2e[:3, 3]
     keep = np.ones(len(detections), dtype=bool)
