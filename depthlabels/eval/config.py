@@ -142,7 +142,9 @@ class DetectionConfig:
 
     # -- (de)serialisation ------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """The devkit's eight keys (what metrics_summary.json records under ``cfg``)."""
+        """The devkit's eight keys, then the class rules (what metrics_summary.json records under
+        ``cfg``; :meth:`from_dict` of it gives an equal config, and the devkit's own
+        ``DetectionConfig.deserialize`` reads it too, ignoring the rules)."""
         return {
             "class_range": dict(self.class_range),
             "dist_fcn": self.dist_fcn,
@@ -152,6 +154,8 @@ class DetectionConfig:
             "min_precision": self.min_precision,
             "max_boxes_per_sample": self.max_boxes_per_sample,
             "mean_ap_weight": self.mean_ap_weight,
+            "ignored_tp_metrics": {name: list(metrics) for name, metrics in self.ignored_tp_metrics.items()},
+            "yaw_period": dict(self.yaw_period),
         }
 
     @classmethod

@@ -71,6 +71,9 @@ def test_summary_identical(parity, name):
     expected = {k: v for k, v in entry["summary"].items() if k != "eval_time"}
     got = {k: v for k, v in ours[name]["summary"].items() if k != "eval_time"}
     assert list(entry["summary"]) == list(ours[name]["summary"])
+    # our cfg is the devkit's eight keys, then the class rules (so that it loads back whole)
+    rules = {k: got["cfg"].pop(k) for k in list(got["cfg"])[len(expected["cfg"]):]}
+    assert set(rules) == {"ignored_tp_metrics", "yaw_period"}
     diffs = _diff(expected, got)
     assert not diffs, "\n".join(diffs[:20])
 
