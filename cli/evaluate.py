@@ -51,4 +51,13 @@ def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray
     click.echo(run.text)
     for warning in run.warnings:
         click.echo(f"warning: {warning}", err=True)
-    click.echo(f"\nwrote {run.files['summary']} and {run.files['details']}")
+    click.echo(f"\n{written_line(out, run.files)}")
+
+
+def written_line(out, files) -> str:
+    """``wrote N files into OUT: a.json, b.json, plots/c.png`` (paths relative to OUT)."""
+    from pathlib import Path
+
+    out = Path(out)
+    names = [str(Path(f).relative_to(out)) if Path(f).is_relative_to(out) else str(f) for f in files]
+    return f"wrote {len(names)} files into {out}: {', '.join(names)}"

@@ -17,12 +17,27 @@ __all__ = ["run_evaluation", "RunOutput", "format_rays", "format_distance"]
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class RunOutput:
-    """What :func:`run_evaluation` produced: the result, the report text, warnings, files."""
+    """What :func:`run_evaluation` produced.
+
+    Attributes
+    ----------
+    result : EvalResult
+    text : str
+        The report: the devkit's table, the pedestrian line, the optional tables.
+    warnings : list of str
+        The convention check's findings.
+    files : list of Path
+        Every file written, in the order written (``metrics_summary.json``,
+        ``metrics_details.json``, then ``metrics_distance.json``, ``ray_analysis.json`` and
+        ``plots/*.png`` as asked).
+    rays, distance : dict or None
+        The ray analysis and the per-distance metrics, when asked for.
+    """
 
     result: EvalResult
     text: str
     warnings: list[str]
-    files: dict[str, Path]
+    files: list[Path]
     rays: dict | None = None
     distance: dict | None = None
 
@@ -70,9 +85,8 @@ def run_evaluation(
     """Evaluate ``results`` against a GT JSON file or a dataroot and write everything into ``out``.
 
     Writes ``metrics_summary.json``, ``metrics_details.json``, and with the options
-    ``metrics_distance.json``, ``ray_analysis.json``, ``plots/*.png``. Returns the report text
-    (the devkit's table, the pedestrian line, the optional tables) and the warnings of the
-    convention check.
+    ``metrics_distance.json``, ``ray_analysis.json``, ``plots/*.png``; the returned
+    :class:`RunOutput` lists them all.
     """
     if (gt_json is None) == (dataroot is None):
         raise ConfigError("ground truth: give either a GT JSON file or a dataroot (with version and split)")
@@ -94,7 +108,7 @@ def run_evaluation(
         gt = load_gt(dataroot, version, split)
         split_name = split
     result = evaluate(results, gt, cfg, subset=subset, split=split_name)
-    files = write_report(result, out)
+    files = list(write_report(result, out).values())
     texts = [format_summary(result.summary)]
     warnings: list[str] = []
     if convention_check:
@@ -106,20 +120,21 @@ def run_evaluation(
         from .distance import evaluate_by_distance
 
         distance = evaluate_by_distance(result, distance_bins)
-        files["distance"] = Path(out) / "metrics_distance.json"
-        files["distance"].write_text(json.dumps(distance, indent=2))
+        path = Path(out) / "metrics_distance.json"
+        path.write_text(json.dumps(distance, indent=2))
+        files.append(path)
         texts.append(format_distance(distance))
     if ray_analysis:
         from .rays import ray_analysis as analyse
 
         rays = analyse(result, angle_tol_deg=ray_angle_deg)
-        files["rays"] = Path(out) / "ray_analysis.json"
-        files["rays"].write_text(json.dumps(rays, indent=2))
+        path = Path(out) / "ray_analysis.json"
+        path.write_text(json.dumps(rays, indent=2))
+        files.append(path)
         texts.append(format_rays(rays))
     if plots:
         from .plots import write_plots
 
-        for i, path in enumerate(write_plots(result, Path(out) / "plots")):
-            files[f"plot{i}"] = path
+        files.extend(write_plots(result, Path(out) / "plots"))
     return RunOutput(result=result, text="\n\n".join(texts), warnings=warnings, files=files,
                      rays=rays, distance=distance)

@@ -40,6 +40,12 @@ def test_eval_from_dataroot_then_from_gt_file(tmp_path, synth_root, synth_gt):
     assert (out / "plots" / "pedestrian_pr_0.5_1_4.png").is_file()
     ped = summary["label_aps"]["pedestrian"]
     assert f"{ped['0.5']:.4f} / {ped['1.0']:.4f} / {ped['4.0']:.4f}" in r.output
+    # the closing line names every file written, and only those
+    written = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert len(written) > 10 and "ray_analysis.json" in written and "plots/pedestrian_pr_0.5_1_4.png" in written
+    last = r.output.strip().splitlines()[-1]
+    assert last.startswith(f"wrote {len(written)} files into {out}: ")
+    assert sorted(last.split(": ", 1)[1].split(", ")) == written
 
     gt_file = tmp_path / "gt.json"
     r = _run("gt", "--dataroot", synth_root, "--version", "v1.0-mini", "--split", "mini_val", "--out", gt_file)
