@@ -12,7 +12,7 @@ import dataclasses
 import logging
 import time
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
@@ -92,6 +92,21 @@ class EvalResult:
     def details(self) -> dict:
         """The devkit's ``metrics_details.json`` content (keys ``"car:0.5"``, ...)."""
         return {f"{name}:{th}": md.to_dict() for (name, th), md in self.metric_data.items()}
+
+
+class _TPFields(NamedTuple):
+    """The fields of some boxes that the TP errors read, gathered once per class."""
+
+    xy: np.ndarray  # (M, 2) float64, m, global
+    velocity: np.ndarray  # (M, 2) float64, m/s
+    size: np.ndarray  # (M, 3) float64, (w, l, h) m
+    yaw: np.ndarray  # (M,) float64, rad (the devkit's quaternion_yaw)
+    attribute: np.ndarray  # (M,) int8, -1 = none
+
+    @classmethod
+    def gather(cls, boxes: EvalBoxes, rows: np.ndarray) -> "_TPFields":
+        return cls(boxes.translation[rows, :2], boxes.velocity[rows], boxes.size[rows],
+                   yaw_from_quaternion(boxes.rotation[rows]) if rows.size else np.zeros(0), boxes.attribute[rows])
 
 
 def align_samples(preds: EvalBoxes, gt: GroundTruth, *, subset: bool = False,
@@ -181,21 +196,18 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
         period = config.period_of(name)
         # the class's matched predictions (at any threshold) and its GT, gathered once
         hit = np.flatnonzero((local >= 0).any(axis=0))
-        p_rows = pi[hit]
-        P = (preds.translation[p_rows, :2], preds.velocity[p_rows], preds.size[p_rows],
-             yaw_from_quaternion(preds.rotation[p_rows]) if p_rows.size else np.zeros(0), preds.attribute[p_rows])
-        G = (gt.translation[gi, :2], gt.velocity[gi], gt.size[gi], yaw_from_quaternion(gt.rotation[gi]),
-             gt.attribute[gi])
+        pred = _TPFields.gather(preds, pi[hit])
+        truth = _TPFields.gather(gt, gi)
         slot = np.full(pi.size, -1, dtype=np.int64)
         slot[hit] = np.arange(hit.size)
         for t, th in enumerate(ths):
             is_tp = local[t] >= 0
-            k = slot[is_tp]
-            g = local[t][is_tp]
-            trans, vel, scale, orient = pair_errors(P[0][k], G[0][g], P[1][k], G[1][g], P[2][k], G[2][g],
-                                                    P[3][k], G[3][g], period)
-            gt_attr = G[4][g]
-            acc = np.where(gt_attr < 0, np.nan, (gt_attr == P[4][k]).astype(np.float64))
+            k = slot[is_tp]  # rows of ``pred``
+            g = local[t][is_tp]  # rows of ``truth``
+            trans, vel, scale, orient = pair_errors(pred.xy[k], truth.xy[g], pred.velocity[k], truth.velocity[g],
+                                                    pred.size[k], truth.size[g], pred.yaw[k], truth.yaw[g], period)
+            gt_attr = truth.attribute[g]
+            acc = np.where(gt_attr < 0, np.nan, (gt_attr == pred.attribute[k]).astype(np.float64))
             errors = {"trans_err": trans, "vel_err": vel, "scale_err": scale, "orient_err": orient,
                       "attr_err": 1 - acc}
             metric_data[(name, th)] = accumulate(scores, is_tp, npos, errors)

@@ -20,6 +20,8 @@ import numpy as np
 from numba.core import types
 from numba.extending import intrinsic
 
+from ..errors import ConfigError
+
 __all__ = ["sort_order", "greedy_match", "pair_errors", "distance_xy", "load_kernels"]
 
 
@@ -153,11 +155,11 @@ def greedy_match(order: np.ndarray, pred_sample: np.ndarray, pred_xy: np.ndarray
     gt_xy = np.ascontiguousarray(gt_xy, dtype=np.float64).reshape(-1, 2)
     ths = np.ascontiguousarray(thresholds, dtype=np.float64).reshape(-1)
     if pred_xy.shape[0] != pred_sample.shape[0] or order.shape[0] > pred_xy.shape[0]:
-        raise ValueError("greedy_match: order, pred_sample and pred_xy disagree in length")
+        raise ConfigError("greedy_match: order, pred_sample and pred_xy disagree in length")
     if pred_sample.size and (pred_sample.min() < 0 or pred_sample.max() >= gt_ptr.shape[0] - 1):
-        raise ValueError("greedy_match: a pred_sample index is outside gt_ptr")
+        raise ConfigError("greedy_match: a pred_sample index is outside gt_ptr")
     if gt_ptr.size == 0 or gt_ptr[-1] != gt_xy.shape[0]:
-        raise ValueError("greedy_match: gt_ptr must end at len(gt_xy)")
+        raise ConfigError("greedy_match: gt_ptr must end at len(gt_xy)")
     return _greedy_match_kernel(order, pred_sample, pred_xy, gt_ptr, gt_xy, ths)
 
 

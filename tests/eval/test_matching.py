@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from depthlabels.errors import ConfigError
 from depthlabels.eval.matching import distance_xy, greedy_match, pair_errors, sort_order
 from tests.eval import _reference as ref
 
@@ -78,9 +79,9 @@ def test_empty_inputs():
 
 
 def test_inconsistent_inputs_raise():
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError, match="pred_sample index"):
         greedy_match(np.array([0]), np.array([3]), np.zeros((1, 2)), np.array([0, 1]), np.zeros((1, 2)), [1.0])
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError, match="gt_ptr"):
         greedy_match(np.array([0]), np.array([0]), np.zeros((1, 2)), np.array([0, 2]), np.zeros((1, 2)), [1.0])
 
 
