@@ -27,13 +27,28 @@ _ATTR = {name: i for i, name in enumerate(ATTRIBUTE_NAMES)}
 
 def velocities(prev: np.ndarray, nxt: np.ndarray, stamp: np.ndarray, translation: np.ndarray,
                 max_time_diff: float = 1.5) -> np.ndarray:
-    """The devkit's ``box_velocity`` (xy) of every annotation at once, (N, 2) m/s.
+    """The devkit's ``box_velocity`` (xy) of every annotation at once.
 
-    ``prev`` / ``nxt`` (N,) int64 are the rows of the previous / next annotation (-1: none, or
-    absent from the table, as the reader's ``box_velocity``), ``stamp`` (N,) int64 the sample
-    timestamps (microseconds), ``translation`` (N, 3) the global centres. Centred difference of
-    the previous and next annotation (one side when only one exists, NaN when neither or when
-    the time difference exceeds ``max_time_diff`` s, doubled for a centred difference).
+    Centred difference of the previous and next annotation (one side when only one exists; NaN
+    when neither, or when the time difference exceeds ``max_time_diff``, doubled for a centred
+    difference).
+
+    Parameters
+    ----------
+    prev, nxt : ndarray of shape (N,), int64
+        Row of the previous / next annotation of the instance (-1: none, or absent from the
+        table, as the reader's ``box_velocity``).
+    stamp : ndarray of shape (N,), int64
+        Timestamp (microseconds) of each annotation's sample.
+    translation : ndarray of shape (N, 3), float64
+        Box centres (m, global frame).
+    max_time_diff : float
+        Largest time gap (s) of a one-sided difference.
+
+    Returns
+    -------
+    ndarray of shape (N, 2), float64
+        ``(vx, vy)`` in m/s, global frame; NaN where unknown.
     """
     n = prev.size
     seconds = 1e-6 * stamp  # as the devkit: 1e-6 * int timestamp, in float64
