@@ -13,13 +13,12 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .config import RULES, DepthConfig
+from ._kernels.constants import CORNER_SIGNS, RULE_CODE
 from ._parse import parse_boxes, parse_image_size, parse_lidar2img
 from .errors import ConfigError
 from .geometry import invert_rigid, quaternion_to_rotation, transform_matrix
 
 __all__ = [
-    "BOX_EDGES",
-    "CORNER_SIGNS",
     "Boxes2D",
     "box_corners",
     "boxes_from_annotations",
@@ -27,23 +26,6 @@ __all__ = [
     "boxes_2d",
     "select_boxes",
 ]
-
-#: Corner signs (8, 3) along (l, w, h), nuscenes-devkit ``Box.corners()`` order: 0-3 front face (+x), 4-7 back face.
-CORNER_SIGNS = np.array(
-    [
-        [1, 1, 1, 1, -1, -1, -1, -1],  # x · l/2
-        [1, -1, -1, 1, 1, -1, -1, 1],  # y · w/2
-        [1, 1, -1, -1, 1, 1, -1, -1],  # z · h/2
-    ],
-    dtype=np.float64,
-).T  # (8, 3)
-
-#: The 12 edges of a box as corner-index pairs (front face, back face, front-to-back).
-BOX_EDGES = np.array(
-    [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]],
-    dtype=np.int64,
-)
-
 
 def box_corners(boxes: np.ndarray) -> np.ndarray:
     """The 8 corners of each box, in nuscenes-devkit ``Box.corners()`` order.
@@ -143,12 +125,6 @@ class Boxes2D:
     depth: np.ndarray
 
 
-def _kernels():
-    from . import _box_kernels
-
-    return _box_kernels
-
-
 def boxes_2d(
     boxes: np.ndarray,
     lidar2img: np.ndarray,
@@ -190,8 +166,9 @@ def boxes_2d(
     if rule == "devkit":
         uv, valid, depth = _boxes2d_devkit(box_corners(b), b[:, :3], t, width, height)
     else:
-        k = _kernels()
-        uv, valid, depth = k.boxes2d_kernel(k.RULE_CODE[rule], b, t, float(width), float(height), config.z_near)
+        from ._kernels.boxes import boxes2d_kernel  # numba, imported on first use
+
+        uv, valid, depth = boxes2d_kernel(RULE_CODE[rule], b, t, float(width), float(height), config.z_near)
     valid &= finite[None, :]
     if config.depth_filter:
         valid &= (depth >= config.depth_min) & (depth <= config.depth_max)

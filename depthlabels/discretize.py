@@ -25,17 +25,16 @@ import numbers
 
 import numpy as np
 
+from ._kernels.constants import MODE_CODE
+from .config import MODES
 from .errors import ConfigError
 
-__all__ = ["discretize", "bin_edges", "bin_centers", "bins_to_depth", "DISCRETIZE_MODES"]
-
-#: Discretization modes (matched case-insensitively: CaDDN writes them upper-case).
-DISCRETIZE_MODES = ("lid", "ud", "sid")
+__all__ = ["discretize", "bin_edges", "bin_centers", "bins_to_depth"]
 
 
 def _parse_mode(mode: object) -> str:
-    if not isinstance(mode, str) or mode.lower() not in DISCRETIZE_MODES:
-        raise ConfigError(f"discretize: mode must be one of {DISCRETIZE_MODES} (any case), got {mode!r}")
+    if not isinstance(mode, str) or mode.lower() not in MODES:  # any case: CaDDN writes them upper-case
+        raise ConfigError(f"discretize: mode must be one of {MODES} (any case), got {mode!r}")
     return mode.lower()
 
 
@@ -117,13 +116,13 @@ def discretize(
     arr = np.asarray(depth)
     work = _work_dtype(arr)
     flat = np.ascontiguousarray(arr, dtype=work).reshape(-1)
-    consts = _constants(mode, a, b, n, work)
-    code, single = _MODE_CODE[mode], work == np.float32
+    consts = discretize_constants(mode, a, b, n, work)
+    code, single = MODE_CODE[mode], work == np.float32
     if code == 2 and not single:
         # libm's and numpy's float64 log differ in the last bit now and then; torch agrees with numpy
         with np.errstate(invalid="ignore", divide="ignore"):
             flat, code = np.log(1 + flat), 3
-    kernels = _kernels()
+    kernels = _load_kernels()
     if not target:
         index = np.empty(flat.shape, work)
         kernels.run(kernels.index_kernel, flat, code, consts, single, index)
@@ -133,10 +132,7 @@ def discretize(
     return out.reshape(arr.shape)
 
 
-_MODE_CODE = {"ud": 0, "lid": 1, "sid": 2}
-
-
-def _constants(mode: str, a: float, b: float, n: int, work: np.dtype) -> np.ndarray:
+def discretize_constants(mode: str, a: float, b: float, n: int, work: np.dtype) -> np.ndarray:
     """CaDDN's scalars, computed in Python floats as its code does, then cast to the working dtype.
 
     Layout: [depth_min, bin_size, 1, 8, 0.5, -0.5, log(1 + depth_min), num_bins, log range].
@@ -153,11 +149,11 @@ def _constants(mode: str, a: float, b: float, n: int, work: np.dtype) -> np.ndar
     return np.array([a, bin_size, 1, 8, 0.5, -0.5, log_shift, n, log_range], dtype=work)
 
 
-def _kernels():
+def _load_kernels():
     """The numba kernels, imported on first use (``import depthlabels`` imports this module)."""
-    from . import _discretize_kernels
+    from ._kernels import discretize as kernels
 
-    return _discretize_kernels
+    return kernels
 
 
 def bins_to_depth(index: np.ndarray, mode: str, depth_min: float, depth_max: float, num_bins: int) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Nearest-object and LiDAR depth maps on the output grid (numba kernels, one call per sample).
+"""Nearest-object and LiDAR depth maps on the output grid (wrappers of ``_kernels.raster``, one call per sample).
 
 Grid: an output of ``(H_out, W_out)`` cells over an ``(H, W)`` image; cell ``(r, c)`` covers
 image pixels ``[c·sx, (c+1)·sx) × [r·sy, (r+1)·sy)`` with ``sy = cell_h``, ``sx = cell_w``
@@ -6,8 +6,8 @@ image pixels ``[c·sx, (c+1)·sx) × [r·sy, (r+1)·sy)`` with ``sy = cell_h``, 
 coordinates ``(u, v)`` are pixels, u to the right, v down, the pixel ``(i, j)`` covering
 ``[j, j+1) × [i, i+1)``. Depth is camera z in metres. docs/raster.md gives every rule.
 
-Every kernel is ``@numba.njit(cache=True)`` on contiguous fixed-dtype arrays and parallel over
-cameras (or points), each thread writing its own slice — the rasterizer only above
+The kernels (``depthlabels/_kernels/raster.py``) take contiguous fixed-dtype arrays and run
+parallel over cameras (or points), each thread writing its own slice — the rasterizer only above
 ``PARALLEL_MIN_CELLS`` output cells, one thread below; the wrappers here validate and convert.
 """
 
@@ -17,9 +17,10 @@ import math
 import numbers
 from typing import Sequence
 
-import numba
 import numpy as np
 
+from ._kernels import raster as kernels
+from ._kernels.constants import PIXEL_CODE
 from ._parse import parse_boxes, parse_image_size, parse_lidar2img, parse_points
 from .config import PIXEL_RULES, DepthConfig
 from .errors import ConfigError
@@ -30,10 +31,11 @@ __all__ = [
     "lidar_depth_map",
     "points_in_boxes",
     "object_lidar_depth",
-    "PIXEL_RULES",
 ]
 
-_PIXEL_CODE = {name: code for code, name in enumerate(PIXEL_RULES)}  # center 0, overlap 1, truncate 2
+#: Below this many output cells (M·H_out·W_out) one thread is faster than waking the pool
+#: (stride 16 on six 900x1600 cameras is 34 200 cells; stride 4 is 540 000).
+PARALLEL_MIN_CELLS = 1 << 18
 
 
 # -- argument parsing ------------------------------------------------------------------------
@@ -114,212 +116,6 @@ def _array(value: object, name: str, dtype: type, shape: tuple) -> np.ndarray:
     return arr
 
 
-# -- kernels -----------------------------------------------------------------------------------
-
-
-@numba.njit(cache=True, inline="always")
-def _first_center_at_or_after(x, s, n):
-    """Smallest c in [0, n] with (c + 0.5)·s >= x (n if none): the exact test, not a rounded ceil."""
-    t = x / s - 0.5
-    if t <= 0.0:
-        c = 0
-    elif t >= n:
-        c = n
-    else:
-        c = int(np.ceil(t))
-    while c > 0 and (c - 0.5) * s >= x:
-        c -= 1
-    while c < n and (c + 0.5) * s < x:
-        c += 1
-    return c
-
-
-@numba.njit(cache=True, inline="always")
-def _clamp_index(value, n):
-    """A float cell bound → int in [0, n] (done in floats first: no overflow on huge values)."""
-    if value <= 0.0:
-        return 0
-    if value >= n:
-        return n
-    return int(value)
-
-
-@numba.njit(cache=True, inline="always")
-def _cell_range(lo, hi, s, n, rule):
-    """[start, stop) cells along one axis covered by the box side [lo, hi) (pixels)."""
-    if rule == 0:  # center: cell centre in [lo, hi)
-        return _first_center_at_or_after(lo, s, n), _first_center_at_or_after(hi, s, n)
-    if rule == 1:  # overlap: floor(lo / s) .. ceil(hi / s) - 1
-        return _clamp_index(np.floor(lo / s), n), _clamp_index(np.ceil(hi / s), n)
-    # truncate: int(lo / s) .. int(hi / s) - 1, int() rounding toward zero
-    return _clamp_index(np.trunc(lo / s), n), _clamp_index(np.trunc(hi / s), n)
-
-
-@numba.njit(cache=True)
-def _paint_camera(boxes, box_depth, valid, m, rule, cell_h, cell_w, dep, own, clear):
-    """Rasterize camera m into its (H_out, W_out) slices ``dep`` and ``own``.
-
-    ``clear``: set ``own`` to -1 and ``dep`` to 0 first (else they arrive so). Boxes are sorted
-    by depth (stable), then painted far → near with plain stores, so a nearer box overwrites a
-    farther one and, among equal depths, the lower index is painted last and wins. Painting is
-    store-only (no per-cell depth test), which the compiler vectorises.
-    """
-    n_boxes = box_depth.shape[1]
-    h_out, w_out = own.shape
-    if clear:
-        for r in range(h_out):
-            orow = own[r]
-            drow = dep[r]
-            for c in range(w_out):
-                orow[c] = -1
-            for c in range(w_out):
-                drow[c] = 0.0
-    keys = np.empty(n_boxes, np.float64)
-    index = np.empty(n_boxes, np.int64)
-    k = 0
-    for j in range(n_boxes):
-        d = box_depth[m, j]
-        if valid[m, j] and math.isfinite(d) and math.isfinite(boxes[m, j, 0]) \
-                and math.isfinite(boxes[m, j, 1]) and math.isfinite(boxes[m, j, 2]) \
-                and math.isfinite(boxes[m, j, 3]):
-            keys[k] = d
-            index[k] = j
-            k += 1
-    order = np.argsort(keys[:k], kind="mergesort")
-    for t in range(k - 1, -1, -1):
-        j = index[order[t]]
-        c0, c1 = _cell_range(boxes[m, j, 0], boxes[m, j, 2], cell_w, w_out, rule)
-        if c1 <= c0:
-            continue
-        r0, r1 = _cell_range(boxes[m, j, 1], boxes[m, j, 3], cell_h, h_out, rule)
-        own[r0:r1, c0:c1] = np.int32(j)
-        dep[r0:r1, c0:c1] = np.float32(box_depth[m, j])
-
-
-@numba.njit(cache=True)
-def _rasterize_serial(boxes, box_depth, valid, rule, cell_h, cell_w, depth_out, owner_out):
-    """One thread; the outputs arrive uninitialised (small grids: clearing in cache is cheapest)."""
-    for m in range(box_depth.shape[0]):
-        _paint_camera(boxes, box_depth, valid, m, rule, cell_h, cell_w, depth_out[m], owner_out[m], True)
-
-
-@numba.njit(cache=True, parallel=True)
-def _rasterize_parallel(boxes, box_depth, valid, rule, cell_h, cell_w, depth_out, owner_out):
-    """A thread per camera; the outputs arrive cleared (large grids: calloc'd zero pages, memset)."""
-    for m in numba.prange(box_depth.shape[0]):
-        _paint_camera(boxes, box_depth, valid, m, rule, cell_h, cell_w, depth_out[m], owner_out[m], False)
-
-
-#: Below this many output cells (M·H_out·W_out) one thread is faster than waking the pool
-#: (stride 16 on six 900x1600 cameras is 34 200 cells; stride 4 is 540 000).
-PARALLEL_MIN_CELLS = 1 << 18
-
-
-@numba.njit(cache=True, inline="always")
-def _project_to_cell(cam, x, y, z, img_h, img_w, cell_h, cell_w, h_out, w_out, depth_min, depth_max):
-    """(depth, row, col) of a LiDAR point in one camera; row = -1 when it is not kept."""
-    d = cam[2, 0] * x + cam[2, 1] * y + cam[2, 2] * z + cam[2, 3]
-    if not (d >= depth_min and d < depth_max):
-        return d, -1, -1
-    u = (cam[0, 0] * x + cam[0, 1] * y + cam[0, 2] * z + cam[0, 3]) / d
-    v = (cam[1, 0] * x + cam[1, 1] * y + cam[1, 2] * z + cam[1, 3]) / d
-    if not (u >= 0.0 and u < img_w and v >= 0.0 and v < img_h):
-        return d, -1, -1
-    return d, min(int(math.floor(v / cell_h)), h_out - 1), min(int(math.floor(u / cell_w)), w_out - 1)
-
-
-@numba.njit(cache=True, parallel=True)
-def _lidar_depth_kernel(points, cams, img_h, img_w, cell_h, cell_w, depth_min, depth_max, out):
-    """Min float32 depth of the points falling in each cell, per camera (0 = none)."""
-    h_out, w_out = out.shape[1], out.shape[2]
-    for m in numba.prange(cams.shape[0]):
-        cam = cams[m]
-        dst = out[m]
-        for p in range(points.shape[0]):
-            d, r, c = _project_to_cell(cam, points[p, 0], points[p, 1], points[p, 2], img_h, img_w,
-                                       cell_h, cell_w, h_out, w_out, depth_min, depth_max)
-            if r < 0:
-                continue
-            d32 = np.float32(d)
-            cur = dst[r, c]
-            if cur == 0.0 or d32 < cur:
-                dst[r, c] = d32
-
-
-@numba.njit(cache=True)
-def _box_frames(boxes):
-    """(N, 8) per box: centre x, y, z, cos(yaw), sin(yaw), l/2, w/2, h/2."""
-    frames = np.empty((boxes.shape[0], 8), np.float64)
-    for b in range(boxes.shape[0]):
-        frames[b, 0] = boxes[b, 0]
-        frames[b, 1] = boxes[b, 1]
-        frames[b, 2] = boxes[b, 2]
-        frames[b, 3] = math.cos(boxes[b, 6])
-        frames[b, 4] = math.sin(boxes[b, 6])
-        frames[b, 5] = boxes[b, 3] / 2
-        frames[b, 6] = boxes[b, 4] / 2
-        frames[b, 7] = boxes[b, 5] / 2
-    return frames
-
-
-@numba.njit(cache=True, inline="always")
-def _inside(frame, x, y, z):
-    """Is (x, y, z) in the box: |local x| <= l/2, |local y| <= w/2, |local z| <= h/2 (faces included)."""
-    dx = x - frame[0]
-    dy = y - frame[1]
-    dz = z - frame[2]
-    if not abs(dz) <= frame[7]:
-        return False
-    lx = frame[3] * dx + frame[4] * dy
-    ly = frame[3] * dy - frame[4] * dx
-    return abs(lx) <= frame[5] and abs(ly) <= frame[6]
-
-
-@numba.njit(cache=True, parallel=True)
-def _points_in_boxes_kernel(points, boxes, out):
-    frames = _box_frames(boxes)
-    for p in numba.prange(points.shape[0]):
-        hit = -1
-        for b in range(frames.shape[0]):
-            if _inside(frames[b], points[p, 0], points[p, 1], points[p, 2]):
-                hit = b
-                break
-        out[p] = hit
-
-
-@numba.njit(cache=True, parallel=True)
-def _object_lidar_kernel(owner, box_index, boxes, points, cams, img_h, img_w, cell_h, cell_w,
-                         depth_min, depth_max, out):
-    """Where a cell's owner box contains LiDAR points projecting into the cell: their min depth."""
-    frames = _box_frames(boxes)
-    h_out, w_out = out.shape[1], out.shape[2]
-    for m in numba.prange(cams.shape[0]):
-        cam = cams[m]
-        own = owner[m]
-        hit = np.zeros((h_out, w_out), np.float32)
-        any_hit = False
-        for p in range(points.shape[0]):
-            x, y, z = points[p, 0], points[p, 1], points[p, 2]
-            d, r, c = _project_to_cell(cam, x, y, z, img_h, img_w, cell_h, cell_w, h_out, w_out,
-                                       depth_min, depth_max)
-            if r < 0:
-                continue
-            j = own[r, c]
-            if j < 0 or not _inside(frames[box_index[j]], x, y, z):
-                continue
-            d32 = np.float32(d)
-            cur = hit[r, c]
-            if cur == 0.0 or d32 < cur:
-                hit[r, c] = d32
-                any_hit = True
-        if any_hit:
-            dst = out[m]
-            for r in range(h_out):
-                for c in range(w_out):
-                    if hit[r, c] != 0.0:
-                        dst[r, c] = hit[r, c]
-
-
 # -- public functions --------------------------------------------------------------------------
 
 
@@ -364,7 +160,7 @@ def rasterize_boxes(
     array([[[ 0,  1,  1,  1],
             [-1,  1,  1,  1]]], dtype=int32)
     """
-    code = _PIXEL_CODE.get(pixel) if isinstance(pixel, str) else None
+    code = PIXEL_CODE.get(pixel) if isinstance(pixel, str) else None
     if code is None:
         raise ConfigError(f"rasterize_boxes: pixel must be one of {PIXEL_RULES}, got {pixel!r}")
     h_out, w_out, cell_h, cell_w = _parse_out_shape(out_shape)
@@ -378,11 +174,11 @@ def rasterize_boxes(
         # large: calloc's lazily zeroed pages and memset's streaming stores beat a loop
         depth = np.zeros((m, h_out, w_out), np.float32)
         owner = np.full((m, h_out, w_out), -1, np.int32)
-        _rasterize_parallel(uv, depth_in, valid_in, code, cell_h, cell_w, depth, owner)
+        kernels.rasterize_parallel(uv, depth_in, valid_in, code, cell_h, cell_w, depth, owner)
     else:
         depth = np.empty((m, h_out, w_out), np.float32)
         owner = np.empty((m, h_out, w_out), np.int32)
-        _rasterize_serial(uv, depth_in, valid_in, code, cell_h, cell_w, depth, owner)
+        kernels.rasterize_serial(uv, depth_in, valid_in, code, cell_h, cell_w, depth, owner)
     return depth, owner
 
 
@@ -423,7 +219,7 @@ def lidar_depth_map(
     cams = parse_lidar2img(lidar2img)
     out = np.zeros((cams.shape[0], h_out, w_out), np.float32)
     if cams.shape[0] and pts.shape[0]:
-        _lidar_depth_kernel(pts, cams, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
+        kernels.lidar_depth_kernel(pts, cams, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
     return out
 
 
@@ -452,7 +248,7 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     b = parse_boxes(boxes, allow_nonfinite=True)
     out = np.full(pts.shape[0], -1, np.int32)
     if pts.shape[0] and b.shape[0]:
-        _points_in_boxes_kernel(pts, b, out)
+        kernels.points_in_boxes_kernel(pts, b, out)
     return out
 
 
@@ -522,5 +318,5 @@ def object_lidar_depth(
         raise ConfigError(f"owner: expected -1 (background) or a box index, got {int(own.min())}")
     out = dep.copy()
     if m and pts.shape[0] and top >= 0:
-        _object_lidar_kernel(own, index, b, pts, cams, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
+        kernels.object_lidar_kernel(own, index, b, pts, cams, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
     return out

@@ -11,14 +11,13 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ._box_kernels import RULE_CODE
-from ._targets_kernel import targets_kernel
+from ._kernels.constants import MODE_CODE, PIXEL_CODE, RULE_CODE
 from ._parse import parse_boxes, parse_image_size, parse_lidar2img
 from .boxes import Boxes2D, boxes_2d, select_boxes
 from .config import DepthConfig
-from .discretize import _MODE_CODE, _constants, discretize
+from .discretize import discretize, discretize_constants
 from .errors import ConfigError
-from .raster import _PIXEL_CODE, lidar_depth_map, object_lidar_depth, rasterize_boxes
+from .raster import lidar_depth_map, object_lidar_depth, rasterize_boxes
 
 __all__ = ["DepthTargets", "object_depth_targets", "parse_targets", "TARGET_KINDS"]
 
@@ -192,12 +191,14 @@ def _discretize_constants(config: DepthConfig) -> np.ndarray:
     key = (config.mode, config.depth_min, config.depth_max, config.num_bins)
     consts = _CONSTANTS.get(key)
     if consts is None:
-        consts = _CONSTANTS[key] = _constants(*key, np.dtype(np.float32))
+        consts = _CONSTANTS[key] = discretize_constants(*key, np.dtype(np.float32))
     return consts
 
 
 def _fused_targets(boxes, keep, cams, image_size, out_shape, config):
     """boxes_2d + rasterize_boxes + discretize in one numba call (rules exact / corners / crossdtr)."""
+    from ._kernels.targets import targets_kernel  # numba, imported on first use
+
     m, n = cams.shape[0], boxes.shape[0]
     out_h, out_w, cell_h, cell_w = out_shape
     uv = np.empty((m, n, 4))
@@ -208,6 +209,6 @@ def _fused_targets(boxes, keep, cams, image_size, out_shape, config):
     bins = np.empty((m, out_h, out_w), config.bins_dtype)
     targets_kernel(boxes, keep, cams, float(image_size[1]), float(image_size[0]),
                    RULE_CODE[config.rule], config.z_near, config.depth_filter, config.depth_min, config.depth_max,
-                   _PIXEL_CODE[config.pixel], float(cell_h), float(cell_w), _MODE_CODE[config.mode],
+                   PIXEL_CODE[config.pixel], float(cell_h), float(cell_w), MODE_CODE[config.mode],
                    _discretize_constants(config), config.num_bins, uv, valid, box_depth, depth, owner, bins)
     return uv, valid, box_depth, depth, owner, bins

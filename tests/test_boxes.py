@@ -10,7 +10,7 @@ import pytest
 from pyquaternion import Quaternion
 
 import depthlabels as dl
-from depthlabels.boxes import BOX_EDGES
+from depthlabels._kernels.constants import BOX_EDGES
 from depthlabels.errors import ConfigError
 from tests._devkit import run_devkit
 from tests._scenes import camera_rig, random_boxes

@@ -17,7 +17,7 @@ from ._synth_constants import (
     LIDAR_ELEVATIONS_DEG,
     LIDAR_MAX_RANGE,
 )
-from ..boxes import BOX_EDGES, CORNER_SIGNS
+from .._kernels.constants import BOX_EDGES, CORNER_SIGNS
 from ..geometry import yaw_from_quaternion
 from ._synth_geometry import quat_from_yaw, quat_to_matrix
 

@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numba.core import types
 from numba.extending import intrinsic
+
+from .._kernels.jit import kernel
 
 __all__ = ["sort_order", "greedy_match", "pair_errors", "distance_xy", "load_kernels"]
 
@@ -34,12 +35,12 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _norm2(dx: float, dy: float) -> float:
     return math.sqrt(_fma(dy, dy, dx * dx))
 
 
-@numba.njit(cache=True)
+@kernel()
 def _greedy_match_kernel(order, pred_sample, pred_xy, gt_ptr, gt_xy, thresholds):
     n_th = thresholds.shape[0]
     n_pred = order.shape[0]
@@ -65,7 +66,7 @@ def _greedy_match_kernel(order, pred_sample, pred_xy, gt_ptr, gt_xy, thresholds)
     return match
 
 
-@numba.njit(cache=True)
+@kernel()
 def _pair_errors_kernel(pred_xy, gt_xy, pred_vel, gt_vel, pred_wlh, gt_wlh, pred_yaw, gt_yaw, period):
     n = pred_xy.shape[0]
     trans = np.empty(n)

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from .._kernels.jit import kernel
 from ..errors import ConfigError
 from .config import DETECTION_NAMES
 from .driver import EvalResult
@@ -31,7 +31,7 @@ from .driver import EvalResult
 __all__ = ["ray_analysis", "ray_false_positives"]
 
 
-@numba.njit(cache=True)
+@kernel()
 def _ray_kernel(fp_xyz, fp_sample, gt_ptr, gt_xyz, gt_origin, use_3d, cos_tol, min_range_diff):
     n = fp_xyz.shape[0]
     best_gt = np.full(n, -1, dtype=np.int64)

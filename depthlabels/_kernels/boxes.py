@@ -1,24 +1,22 @@
-"""numba kernels of the 2D-box rules (see ``boxes.boxes_2d`` and docs/conventions.md).
+"""numba kernels of the 2D-box rules exact / corners / crossdtr (``boxes.boxes_2d``, docs/conventions.md).
 
-Per-box functions (``box2d_one`` and the rules behind it) take the camera matrices (M, 3, 4), the
+Per-box functions (``box2d_one`` and the rules behind it) take the camera matrices (M, 3 or 4, 4) (rows 0-2 used), the
 corners (N, 8, 3) in the LiDAR frame and indices (m, n) — indices rather than array views, since a
 view costs a reference count in a hot loop — write ``uv[m, n] = [u1, v1, u2, v2]`` and return
-whether the box is visible under the rule. The
-batch kernel ``boxes2d_kernel`` and the fused targets kernel (``_targets_kernel``) both use them.
+whether the box is visible under the rule. The batch kernel ``boxes2d_kernel`` and the fused targets kernel (``_kernels.targets``) both use them.
 Depth-range filtering is left to the callers.
 """
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-from .boxes import BOX_EDGES, CORNER_SIGNS
+from .jit import kernel
+from .constants import BOX_EDGES, CORNER_SIGNS
 
-#: rule name -> code understood by the kernels
-RULE_CODE = {"exact": 0, "corners": 1, "crossdtr": 2}
+__all__ = ["box_corners_one", "centre_depth", "box2d_one", "boxes2d_kernel"]
 
-# The box layout of depthlabels.boxes, as plain arrays numba freezes into the kernels.
+# The box layout, as plain contiguous arrays numba freezes into the kernels.
 _EDGE_A = np.ascontiguousarray(BOX_EDGES[:, 0])
 _EDGE_B = np.ascontiguousarray(BOX_EDGES[:, 1])
 _SX = np.ascontiguousarray(CORNER_SIGNS[:, 0])
@@ -26,7 +24,7 @@ _SY = np.ascontiguousarray(CORNER_SIGNS[:, 1])
 _SZ = np.ascontiguousarray(CORNER_SIGNS[:, 2])
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def box_corners_one(boxes, n, out):
     """Corners (8, 3) of box n of (N, 7) ``boxes`` into ``out[n]`` (the formula of ``boxes.box_corners``)."""
     c = np.cos(boxes[n, 6])
@@ -39,7 +37,7 @@ def box_corners_one(boxes, n, out):
         out[n, k, 2] = 0.5 * boxes[n, 5] * _SZ[k] + boxes[n, 2]
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _project_corners(cams, m, corners, n, h):
     """h[k] = cams[m] @ [corners[n, k], 1] for the 8 corners (indices, not views: no refcounting)."""
     for k in range(8):
@@ -50,13 +48,13 @@ def _project_corners(cams, m, corners, n, h):
             h[k, i] = cams[m, i, 0] * x + cams[m, i, 1] * y + cams[m, i, 2] * z + cams[m, i, 3]
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def centre_depth(cams, m, points, n):
     """Third homogeneous coordinate of points[n, :3] in camera m (camera z in metres)."""
     return cams[m, 2, 0] * points[n, 0] + cams[m, 2, 1] * points[n, 1] + cams[m, 2, 2] * points[n, 2] + cams[m, 2, 3]
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _store(uv, m, n, u1, v1, u2, v2):
     uv[m, n, 0] = u1
     uv[m, n, 1] = v1
@@ -64,7 +62,7 @@ def _store(uv, m, n, u1, v1, u2, v2):
     uv[m, n, 3] = v2
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _canvas_box(u1, v1, u2, v2, width, height, uv, m, n):
     """Intersect [u1, u2] x [v1, v2] with the canvas [0, W] x [0, H], store it; True iff positive area."""
     u1 = max(u1, 0.0)
@@ -75,7 +73,7 @@ def _canvas_box(u1, v1, u2, v2, width, height, uv, m, n):
     return u2 > u1 and v2 > v1
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _exact_one(h, width, height, z_near, uv, m, n):
     """``exact``: clip at d = z_near along the 12 edges, project, min/max, ∩ canvas."""
     u1 = np.inf
@@ -114,7 +112,7 @@ def _exact_one(h, width, height, z_near, uv, m, n):
     return _canvas_box(u1, v1, u2, v2, width, height, uv, m, n)
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _corners_one(h, width, height, z_near, uv, m, n):
     """``corners``: min/max of the 8 projected corners when every corner has d > z_near; ∩ canvas."""
     u1 = np.inf
@@ -134,7 +132,7 @@ def _corners_one(h, width, height, z_near, uv, m, n):
     return _canvas_box(u1, v1, u2, v2, width, height, uv, m, n)
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _crossdtr_one(h, width, height, uv, m, n):
     """``crossdtr``: visible = any corner with 0<u<W, 0<v<H, d>1; valid = visible and all d>0.1;
     min/max of the 8 corners clamped to the canvas."""
@@ -164,9 +162,9 @@ def _crossdtr_one(h, width, height, uv, m, n):
     return True
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def box2d_one(rule, cams, m, boxes, corners, n, width, height, z_near, h, uv):
-    """Box n (``boxes`` (N, 7), ``corners`` (N, 8, 3)) in camera m under the rule code (``RULE_CODE``):
+    """Box n (``boxes`` (N, 7), ``corners`` (N, 8, 3)) in camera m under the rule code (``constants.RULE_CODE``):
     writes ``uv[m, n]``, returns visibility.
 
     ``h`` is an (8, 3) scratch array. uv of an invisible box is left at 0 (or at its clamped
@@ -180,7 +178,7 @@ def box2d_one(rule, cams, m, boxes, corners, n, width, height, z_near, h, uv):
     return _crossdtr_one(h, width, height, uv, m, n)
 
 
-@numba.njit(cache=True)
+@kernel()
 def boxes2d_kernel(rule, boxes, cams, width, height, z_near):
     """All (N, 7) boxes in all cameras: ``uv`` (M, N, 4), ``valid`` (M, N), centre ``depth`` (M, N)."""
     m_count, n_count = cams.shape[0], boxes.shape[0]

@@ -4,30 +4,32 @@ One call per sample does what ``boxes_2d`` → ``rasterize_boxes`` → ``discret
 corners, 2D boxes and validity of every box in every camera, the nearest-object raster, and the
 bins — with no Python in between. A cell's bin is the bin of its owner's float32 depth, so each
 box is discretized once and its bin painted with its depth (the same values a per-cell pass over
-the depth map gives). It reuses those modules' kernels; tests/test_targets.py checks that both
-paths give identical arrays.
+the depth map gives). It calls the kernels of those modules, the sort-and-paint step included
+(``raster.paint_nearest``); tests/test_targets.py checks that both paths give identical arrays.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
-from ._box_kernels import box2d_one, box_corners_one, centre_depth
-from ._discretize_kernels import target_kernel
-from .raster import _cell_range
+from .jit import kernel
+from .boxes import box2d_one, box_corners_one, centre_depth
+from .discretize import target_kernel
+from .raster import paint_nearest
+
+__all__ = ["targets_kernel"]
 
 
-@numba.njit(cache=True)
+@kernel()
 def targets_kernel(boxes, keep, cams, width, height, rule, z_near, depth_filter, depth_min, depth_max,
                    pixel, cell_h, cell_w, mode, consts, num_bins,
                    uv, valid, box_depth, depth_out, owner_out, bins_out):
     """Fill ``uv`` (M, N, 4), ``valid`` (M, N), ``box_depth`` (M, N) and the (M, H, W) maps.
 
     boxes (N, 7) float64 LiDAR frame; keep (N,) bool (class / point / visibility filters);
-    cams (M, 3, 4) float64; ``consts`` are ``discretize``'s float32 constants for ``mode``.
+    cams (M, 3 or 4, 4) float64 (rows 0-2 used); ``consts`` are ``discretize``'s float32 constants for ``mode``.
     Outputs arrive uninitialised.
     """
     n_boxes = boxes.shape[0]
@@ -64,29 +66,5 @@ def targets_kernel(boxes, keep, cams, width, height, rule, z_near, depth_filter,
         for t in range(k):
             d32[t] = np.float32(keys[t])
         target_kernel(d32[:k], mode, consts, True, box_bins[:k])
-        # paint far → near with plain stores (they vectorise): a nearer box overwrites a farther
-        # one, and among equal depths the lower index (stable sort) is painted last and wins
-        own = owner_out[m]
-        dep = depth_out[m]
-        bns = bins_out[m]
-        order = np.argsort(keys[:k], kind="mergesort")
-        for t in range(k - 1, -1, -1):
-            slot = order[t]
-            n = index[slot]
-            c0, c1 = _cell_range(uv[m, n, 0], uv[m, n, 2], cell_w, w_out, pixel)
-            if c1 <= c0:
-                continue
-            r0, r1 = _cell_range(uv[m, n, 1], uv[m, n, 3], cell_h, h_out, pixel)
-            nn = np.int32(n)
-            dd = d32[slot]
-            bb = box_bins[slot]
-            for r in range(r0, r1):
-                orow = own[r]
-                drow = dep[r]
-                brow = bns[r]
-                for c in range(c0, c1):
-                    orow[c] = nn
-                for c in range(c0, c1):
-                    drow[c] = dd
-                for c in range(c0, c1):
-                    brow[c] = bb
+        paint_nearest(uv, m, keys, index, k, d32, box_bins, pixel, cell_h, cell_w,
+                      owner_out[m], depth_out[m], bins_out[m], True)

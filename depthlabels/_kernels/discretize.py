@@ -1,4 +1,4 @@
-"""numba kernels of :mod:`depthlabels.discretize` (kept apart so that ``import depthlabels`` stays light).
+"""numba kernels of :mod:`depthlabels.discretize` (apart from it, so that ``import depthlabels`` stays light).
 
 Each loops over a 1-D depth array once, one loop per mode so that it vectorises; ``c`` holds
 CaDDN's scalars already cast to the depth's dtype (``discretize._constants``), so every operation
@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+
+from .jit import kernel
 
 __all__ = ["index_kernel", "target_kernel", "run"]
 
@@ -22,7 +24,7 @@ def run(kernel, *args) -> None:
         kernel(*args)
 
 
-@numba.njit(cache=True)
+@kernel()
 def index_kernel(depth, mode, c, single, out):
     """Float indices of ``depth`` (1-D) into ``out``; one loop per mode so that it vectorises."""
     a, bin_size, one, eight, half, minus_half, shift, top, span = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8]
@@ -40,7 +42,7 @@ def index_kernel(depth, mode, c, single, out):
             out[i] = top * (depth[i] - shift) / span
 
 
-@numba.njit(cache=True)
+@kernel()
 def target_kernel(depth, mode, c, single, out):
     """Class indices of ``depth`` (1-D) into ``out``: [0, n] kept and truncated, the rest → n."""
     a, bin_size, one, eight, half, minus_half, shift, top, span = c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8]
@@ -62,7 +64,7 @@ def target_kernel(depth, mode, c, single, out):
             out[i] = np.int32(x if (x >= 0) & (x <= top) else top)
 
 
-@numba.njit(cache=True, inline="always")
+@kernel(inline="always")
 def _log1(y, single):
     """log(y) in y's dtype; float32 is taken in float64 and rounded once (correctly rounded)."""
     if single:
