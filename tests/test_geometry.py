@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -151,15 +153,42 @@ class TestAugmentation:
         R = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
         return dl.intrinsics_4x4(K) @ dl.transform_matrix(R, [0, 0, 0])
 
+    @staticmethod
+    def _steps_by_hand(u, v, scale, crop, flip_width, angle_deg, center):
+        """Pixel (u, v) of the source image through resize → crop → flip → rotate, one step at a time."""
+        u, v = u * scale, v * scale  # resize
+        u, v = u - crop[0], v - crop[1]  # crop: the crop's top-left corner becomes (0, 0)
+        if flip_width is not None:
+            u = flip_width - u  # horizontal flip of the cropped image
+        if angle_deg:
+            # counter-clockwise as displayed (v down), OpenCV's getRotationMatrix2D
+            a, b = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))
+            du, dv = u - center[0], v - center[1]
+            u, v = a * du + b * dv + center[0], -b * du + a * dv + center[1]
+        return u, v
+
+    @pytest.mark.parametrize("flip_width, angle", [(None, 0.0), (704, 0.0), (704, 5.4), (None, -12.0)])
+    def test_image_aug_matrix_equals_the_steps_by_hand(self, flip_width, angle):
+        """A non-zero crop x: a flip applied before the crop (or a crop sign slip) moves u by 2·x0."""
+        crop = (37.0, 140.0)
+        A = dl.image_aug_matrix(resize=0.44, crop=crop, flip_width=flip_width, rotate_deg=angle,
+                                rotate_center=(352.0, 128.0) if angle else None)
+        u, v = RNG.uniform(0, 1600, 50), RNG.uniform(0, 900, 50)
+        got = A @ np.stack([u, v, np.ones_like(u)])
+        want_u, want_v = self._steps_by_hand(u, v, 0.44, crop, flip_width, angle, (352.0, 128.0))
+        np.testing.assert_allclose(got[0], want_u, atol=1e-9)
+        np.testing.assert_allclose(got[1], want_v, atol=1e-9)
+        np.testing.assert_array_equal(got[2], 1.0)
+
     def test_projection_follows_pixel_transform(self):
         T = self._camera()
-        A = dl.image_aug_matrix(resize=0.44, crop=(0, 140), flip_width=704, rotate_deg=5.4, rotate_center=(352, 128))
+        A = dl.image_aug_matrix(resize=0.44, crop=(37, 140), flip_width=704, rotate_deg=5.4, rotate_center=(352, 128))
         pts = np.c_[RNG.uniform(5, 40, 20), RNG.uniform(-10, 10, 20), RNG.uniform(-2, 2, 20)]
         u, v, d = dl.project(T, pts)
         ua, va, da = dl.project(dl.apply_image_aug(T, A), pts)
-        expected = A @ np.stack([u, v, np.ones_like(u)])
-        np.testing.assert_allclose(ua, expected[0], atol=1e-9)
-        np.testing.assert_allclose(va, expected[1], atol=1e-9)
+        want_u, want_v = self._steps_by_hand(u, v, 0.44, (37, 140), 704, 5.4, (352.0, 128.0))
+        np.testing.assert_allclose(ua, want_u, atol=1e-9)
+        np.testing.assert_allclose(va, want_v, atol=1e-9)
         np.testing.assert_allclose(da, d)  # depth does not change
 
     def test_steps(self):

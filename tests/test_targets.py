@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
+import math
+
 import numpy as np
 import pytest
 
@@ -21,24 +24,77 @@ def scene():
     return boxes, lidar2img
 
 
+def _with_ties(boxes):
+    """``boxes`` plus boxes whose centre depth equals an earlier box's in every camera (same centre).
+
+    Rows 0-9 get a larger twin (dims x 1.3) at the end: where both cover a cell, the earlier,
+    smaller box must win the tie; rows 10-19 a smaller twin (dims x 0.7) that must never win.
+    """
+    larger = boxes[:10].copy()
+    larger[:, 3:6] *= 1.3
+    smaller = boxes[10:20].copy()
+    smaller[:, 3:6] *= 0.7
+    return np.vstack([boxes, larger, smaller])
+
+
+def _reference_boxes_2d(boxes, lidar2img, config):
+    """Slow reference of the ``exact`` rule, from its definition (docs/conventions.md), box by box.
+
+    Corners from the sign patterns of (l, w, h) / 2, rotated by yaw about +z; the 12 edges are the
+    corner pairs whose signs differ in one axis; an edge crossing d = z_near contributes its point
+    at d = z_near; min/max of the projections ∩ the canvas [0, W] x [0, H]; valid when the area is
+    positive, the box finite, and (``depth_filter``) the centre depth in [depth_min, depth_max].
+    """
+    height, width = IMAGE
+    signs = np.array(list(itertools.product((1.0, -1.0), repeat=3)))  # (8, 3), any corner order
+    edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if np.sum(signs[i] != signs[j]) == 1]
+    assert len(edges) == 12
+    m_count, n_count = len(lidar2img), len(boxes)
+    uv, valid, depth = np.zeros((m_count, n_count, 4)), np.zeros((m_count, n_count), bool), np.zeros((m_count, n_count))
+    for n, (x, y, z, length, width_m, height_m, yaw) in enumerate(boxes):
+        rot = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+        corners = np.array([x, y, z]) + (signs * [length / 2, width_m / 2, height_m / 2]) @ rot.T
+        for m, cam in enumerate(lidar2img):
+            hom = corners @ cam[:3, :3].T + cam[:3, 3]  # (8, 3): d·u, d·v, d
+            depth[m, n] = (cam[:3, :3] @ [x, y, z] + cam[:3, 3])[2]
+            near = config.z_near
+            points = [hom[k, :2] / hom[k, 2] for k in range(8) if hom[k, 2] >= near]
+            for i, j in edges:
+                if (hom[i, 2] >= near) != (hom[j, 2] >= near):
+                    t = (hom[i, 2] - near) / (hom[i, 2] - hom[j, 2])
+                    p = hom[i] + t * (hom[j] - hom[i])
+                    points.append(p[:2] / p[2])
+            if not points or not np.all(np.isfinite(boxes[n])):
+                continue
+            points = np.array(points)
+            u1, v1 = max(points[:, 0].min(), 0.0), max(points[:, 1].min(), 0.0)
+            u2, v2 = min(points[:, 0].max(), width), min(points[:, 1].max(), height)
+            uv[m, n] = u1, v1, u2, v2
+            in_range = not config.depth_filter or config.depth_min <= depth[m, n] <= config.depth_max
+            valid[m, n] = u2 > u1 and v2 > v1 and in_range
+    return uv, valid, depth
+
+
 def _reference_targets(boxes, lidar2img, config):
-    """Slow reference: per camera, per cell, scan the valid boxes in order (centre rule), keep the nearest."""
-    found = dl.boxes_2d(boxes, lidar2img, IMAGE, config)
+    """Slow reference: its own 2D boxes, then per camera, per cell, scan the valid boxes in order
+    (centre rule) and keep the strictly nearest, so an exact tie stays with the lower index."""
+    uv, valid, box_depth = _reference_boxes_2d(boxes, lidar2img, config)
     out_h, out_w, sy, sx = config.output_shape(IMAGE)
-    depth = np.zeros((len(lidar2img), out_h, out_w), np.float32)
-    owner = np.full(depth.shape, -1, np.int32)
+    nearest = np.full((len(lidar2img), out_h, out_w), np.inf)  # float64 depth of the owner so far
+    owner = np.full(nearest.shape, -1, np.int32)
     for m in range(len(lidar2img)):
         for n in range(len(boxes)):
-            if not found.valid[m, n]:
+            if not valid[m, n]:
                 continue
-            u1, v1, u2, v2 = found.uv[m, n]
+            u1, v1, u2, v2 = uv[m, n]
             cols = [c for c in range(out_w) if u1 <= (c + 0.5) * sx < u2]
             rows = [r for r in range(out_h) if v1 <= (r + 0.5) * sy < v2]
             for r in rows:
                 for c in cols:
-                    if owner[m, r, c] < 0 or found.depth[m, n] < depth[m, r, c]:
-                        depth[m, r, c], owner[m, r, c] = found.depth[m, n], n
-    return depth, owner
+                    if box_depth[m, n] < nearest[m, r, c]:
+                        nearest[m, r, c], owner[m, r, c] = box_depth[m, n], n
+    depth = np.where(owner >= 0, nearest, 0.0).astype(np.float32)
+    return depth, owner, uv, valid
 
 
 class TestObjectDepthTargets:
@@ -52,17 +108,30 @@ class TestObjectDepthTargets:
 
     def test_against_slow_reference(self, scene):
         boxes, lidar2img = scene
+        boxes = _with_ties(boxes)
+        boxes[3, 5] = np.nan  # a non-finite box is never painted
         for config in (dl.DepthConfig(), dl.DepthConfig(stride=7), dl.DepthConfig(output_size=(45, 64))):
             t = dl.object_depth_targets(boxes, lidar2img, IMAGE, config)
-            depth, owner = _reference_targets(boxes, lidar2img, config)
+            depth, owner, uv, valid = _reference_targets(boxes, lidar2img, config)
+            np.testing.assert_array_equal(t.valid, valid)
+            np.testing.assert_allclose(t.boxes2d[valid], uv[valid], rtol=0, atol=1e-6)
             np.testing.assert_array_equal(t.owner, owner)
             np.testing.assert_array_equal(t.depth, depth)
+        self._check_ties(t.owner, len(scene[0]))
+
+    @staticmethod
+    def _check_ties(owner, n_base):
+        """The ties of ``_with_ties`` really occur, and the earlier box won each of them."""
+        painted = set(np.unique(owner).tolist())
+        assert set(range(n_base + 10, n_base + 20)).isdisjoint(painted)  # smaller twins: always lose the tie
+        assert painted & set(range(10, 20))  # ... to their earlier, larger originals, which are painted
+        assert painted & set(range(n_base, n_base + 10))  # larger twins show around their originals
 
     @pytest.mark.parametrize("rule", ["exact", "corners", "crossdtr"])
     @pytest.mark.parametrize("pixel, mode", [("center", "lid"), ("overlap", "ud"), ("truncate", "sid")])
     def test_fused_kernel_equals_the_composed_functions(self, scene, rule, pixel, mode):
         boxes, lidar2img = scene
-        boxes = np.vstack([boxes, [[np.nan, 0, 0, 1, 1, 1, 0]]])  # a non-finite box is never painted
+        boxes = np.vstack([_with_ties(boxes), [[np.nan, 0, 0, 1, 1, 1, 0]]])  # a non-finite box is never painted
         config = dl.DepthConfig(rule=rule, pixel=pixel, mode=mode, depth_min=0.0, stride=8, num_bins=80)
         keep = np.arange(len(boxes)) % 5 != 0
         labels = np.where(keep, "car", "barrier")
@@ -79,6 +148,8 @@ class TestObjectDepthTargets:
         np.testing.assert_array_equal(t.depth, depth)
         np.testing.assert_array_equal(t.bins, bins)
         assert t.fg.any() and np.all(t.bins[~t.fg] == 80)
+        if rule != "crossdtr":  # crossdtr clamps rather than intersects: a twin may cover exactly its original
+            self._check_ties(t.owner, len(scene[0]))
 
     def test_consistency_of_depth_owner_bins(self, scene):
         boxes, lidar2img = scene
