@@ -141,8 +141,8 @@ def boxes_2d(
         LiDAR-frame boxes ``[x, y, z, l, w, h, yaw]``.
     lidar2img : array_like of shape (M, 4, 4) or (M, 3, 4)
         Camera matrices (a single (4, 4) is taken as M = 1).
-    image_size : (H, W)
-        Image height and width in pixels.
+    image_size : (int, int)
+        Image (H, W) in pixels.
     config : DepthConfig, optional
         Supplies ``rule``, ``z_near``, ``depth_min``, ``depth_max`` and ``depth_filter``.
     rule : {"exact", "corners", "crossdtr", "devkit"}, optional

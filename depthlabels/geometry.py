@@ -414,16 +414,16 @@ def image_aug_matrix(
 
     Parameters
     ----------
-    resize : float or (sx, sy)
-        Scale factors.
-    crop : (x0, y0)
-        Top-left corner of the crop in the resized image (pixels).
+    resize : float or (float, float)
+        Scale factor, or (sx, sy) scale factors.
+    crop : (float, float)
+        Top-left corner (x0, y0) of the crop in the resized image (pixels).
     flip_width : float or None
         Width of the cropped image to flip horizontally; None = no flip.
     rotate_deg : float
         Counter-clockwise rotation about ``rotate_center`` (default: no rotation).
-    rotate_center : (u, v) or None
-        Rotation centre in the final image (required when ``rotate_deg`` != 0).
+    rotate_center : (float, float) or None
+        Rotation centre (u, v) in the final image (required when ``rotate_deg`` != 0).
     """
     sx, sy = (resize, resize) if np.isscalar(resize) else resize
     steps = [aug_resize(sx, sy), aug_crop(*crop)]

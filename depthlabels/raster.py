@@ -137,8 +137,8 @@ def rasterize_boxes(
         an exact tie goes to the lower box index.
     valid : array_like of shape (M, N), bool
         Boxes to paint; a box whose coordinates or depth are not finite is skipped as well.
-    out_shape : (H_out, W_out, cell_h, cell_w)
-        Output grid (:func:`output_geometry`).
+    out_shape : (int, int, float, float)
+        Output grid (H_out, W_out, cell_h, cell_w) (:func:`output_geometry`).
     pixel : {"center", "overlap", "truncate"}
         Which cells a box covers (ranges clamped to the grid; docs/raster.md):
         ``center``: cell centre ``((c+0.5)·cell_w, (r+0.5)·cell_h)`` in ``[u1, u2) x [v1, v2)``;
@@ -198,11 +198,11 @@ def lidar_depth_map(
         LiDAR-frame points (m); columns after x, y, z are ignored.
     lidar2img : array_like of shape (M, 4, 4) or (M, 3, 4)
         ``d·[u, v, 1]ᵀ = T·[x, y, z, 1]ᵀ`` per camera (rows after the third are ignored).
-    image_size : (H, W)
-        Image size in pixels; a point is kept when ``0 <= u < W``, ``0 <= v < H`` and
+    image_size : (int, int)
+        Image (H, W) in pixels; a point is kept when ``0 <= u < W``, ``0 <= v < H`` and
         ``depth_min <= d < depth_max``.
-    out_shape : (H_out, W_out, cell_h, cell_w)
-        Output grid; a point lands in cell ``(floor(v / cell_h), floor(u / cell_w))``
+    out_shape : (int, int, float, float)
+        Output grid (H_out, W_out, cell_h, cell_w); a point lands in cell ``(floor(v / cell_h), floor(u / cell_w))``
         (clamped to the last row / column).
     depth_min, depth_max : float
         Depth range in metres.
@@ -282,9 +282,10 @@ def object_lidar_depth(
     boxes : array_like of shape (N, 7+)
         LiDAR-frame 3D boxes ``[x, y, z, l, w, h, yaw]``.
     lidar2img : array_like of shape (M, 4, 4) or (M, 3, 4)
-    image_size : (H, W)
-    out_shape : (H_out, W_out, cell_h, cell_w)
-        Must match ``depth.shape[1:]``.
+    image_size : (int, int)
+        Image (H, W) in pixels.
+    out_shape : (int, int, float, float)
+        Output grid (H_out, W_out, cell_h, cell_w); must match ``depth.shape[1:]``.
     depth_min, depth_max : float
         Depth range (m) of the LiDAR points used.
     box_index : array_like of shape (K,), int, optional

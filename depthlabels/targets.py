@@ -31,21 +31,21 @@ class DepthTargets:
 
     Attributes
     ----------
-    depth : ndarray (M, H_out, W_out) float32
+    depth : ndarray of shape (M, H_out, W_out), float32
         Centre depth (m) of the nearest covering box; 0 = background.
-    bins : ndarray (M, H_out, W_out) uint8 (int16 when num_bins > 255)
+    bins : ndarray of shape (M, H_out, W_out), uint8 (int16 when num_bins > 255)
         ``discretize(depth)``; ``num_bins`` = background / out of range.
-    owner : ndarray (M, H_out, W_out) int32
+    owner : ndarray of shape (M, H_out, W_out), int32
         Index (into the input boxes) of the box that owns the cell; -1 = background.
-    fg : ndarray (M, H_out, W_out) bool
+    fg : ndarray of shape (M, H_out, W_out), bool
         ``owner >= 0`` (computed on first access).
-    boxes2d : ndarray (M, N, 4) float64
+    boxes2d : ndarray of shape (M, N, 4), float64
         ``[u1, v1, u2, v2]`` full-image pixels of every input box in every camera.
-    valid : ndarray (M, N) bool
+    valid : ndarray of shape (M, N), bool
         Which boxes were painted in which camera (rule, depth range and filters).
-    box_depth : ndarray (M, N) float64
+    box_depth : ndarray of shape (M, N), float64
         Centre depth of every box in every camera (m).
-    lidar_depth, object_lidar_depth : ndarray (M, H_out, W_out) float32 or None
+    lidar_depth, object_lidar_depth : ndarray of shape (M, H_out, W_out), float32 or None
         LiDAR point depth (min per cell, 0 = no point) and the ``object-lidar`` target, when asked for.
     config : DepthConfig
     """
@@ -121,8 +121,8 @@ def object_depth_targets(
         ``gt_labels_3d`` + ``class_names`` for the class filter).
     lidar2img : array_like of shape (M, 4, 4) or (M, 3, 4)
         LiDAR → image matrices, already including any image augmentation.
-    image_size : (H, W)
-        Input image size in pixels (after augmentation).
+    image_size : (int, int)
+        Input image (H, W) in pixels (after augmentation).
     config : DepthConfig, default ``DepthConfig()``
     labels, num_points, visibility : per-box arrays of length N, optional
         Detection names, point counts and visibility tokens for ``config``'s filters.

@@ -73,25 +73,25 @@ def paint_nearest(uv, m, keys, index, count, depth32, box_bins, pixel, cell_h, c
 
     Parameters
     ----------
-    uv : (M, N, 4) float64
+    uv : ndarray of shape (M, N, 4), float64
         ``[u1, v1, u2, v2]`` full-image pixels.
     m : int
         The camera.
-    keys : (K >= count,) float64
+    keys : ndarray of shape (K,), float64, K >= count
         Sort key of each listed box: its centre depth (m) in camera m.
-    index : (K,) int64
+    index : ndarray of shape (K,), int64
         Box index n of each listed box, in increasing order (that order breaks ties).
     count : int
         Number of listed boxes.
-    depth32 : (K,) float32
+    depth32 : ndarray of shape (K,), float32
         Depth painted for each listed box.
-    box_bins : (K,) int32
+    box_bins : ndarray of shape (K,), int32
         Bin painted for each listed box (read only when ``with_bins``).
     pixel : int
         ``constants.PIXEL_CODE`` of the pixel rule.
     cell_h, cell_w : float
         Cell size in pixels.
-    own, dep, bns : (H_out, W_out) int32, float32, integer
+    own, dep, bns : ndarray of shape (H_out, W_out), int32, float32 and an integer dtype
         Camera m's owner, depth and bins maps, painted in place (``bns`` only when ``with_bins``).
     with_bins : bool
     """
