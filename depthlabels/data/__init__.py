@@ -24,7 +24,6 @@ _LAZY = {
     "resolve_split": "splits",
     "official_splits": "splits",
     "OFFICIAL_SPLITS": "splits",
-    "read_mmdet3d_infos": "mmdet3d",
     "load_info_pkl": "mmdet3d",
     "unpickle_info": "mmdet3d",
 }

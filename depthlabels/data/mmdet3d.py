@@ -1,6 +1,6 @@
 """Readers for mmdet3d-style info pkls → :class:`~depthlabels.data.info.SampleInfo`.
 
-Three layouts are recognised (:func:`read_mmdet3d_infos` picks by the pkl's keys):
+Three layouts are recognised (:func:`load_info_pkl` picks by the pkl's keys):
 
 ``v2`` (mmdet3d >= 1.1, ``{"metainfo", "data_list"}``)
     ``images[CAM].cam2img`` (3x3) and ``lidar2cam`` (4x4, which already contains the ego motion
@@ -20,7 +20,7 @@ Three layouts are recognised (:func:`read_mmdet3d_infos` picks by the pkl's keys
     ``calibrated_sensor`` and ``ego_pose``, ``ann_infos`` = ``sample_annotation`` records
     (global frame, size ``w, l, h``) with ``category_name`` and a global ``velocity``.
 
-:func:`load_info_pkl` (alias :func:`read_mmdet3d_infos`) reads a pkl into SampleInfos.
+:func:`load_info_pkl` reads a pkl into SampleInfos.
 Unpickling never imports mmdet3d (or anything else): :func:`unpickle_info` resolves only
 numpy's array / scalar / dtype reconstructors and a few builtins, and refuses the rest.
 """
@@ -41,7 +41,7 @@ from ..errors import DatasetError
 from .categories import CATEGORY_TO_DETECTION, DETECTION_CLASSES, MMDET3D_CLASSES
 from .info import CameraInfo, GTBoxes, LidarInfo, SampleInfo
 
-__all__ = ["load_info_pkl", "read_mmdet3d_infos", "unpickle_info", "info_format", "MMDET3D_CLASSES"]
+__all__ = ["load_info_pkl", "unpickle_info", "info_format", "MMDET3D_CLASSES"]
 
 #: nuScenes camera images are all 1600 x 900; v2 pkls of dataset "nuscenes" without sizes use it.
 NUSCENES_IMAGE_SIZE = (900, 1600)
@@ -178,8 +178,6 @@ def load_info_pkl(
         raise DatasetError(f"{where}: sample {exc.token!r}: field {exc.field!r} missing or malformed"
                            f"{': ' + exc.detail if exc.detail else ''}") from None
 
-
-read_mmdet3d_infos = load_info_pkl
 
 
 class _MissingField(Exception):

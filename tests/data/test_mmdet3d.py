@@ -12,7 +12,7 @@ import pytest
 from pyquaternion import Quaternion
 
 from depthlabels.data import DETECTION_CLASSES
-from depthlabels.data.mmdet3d import MMDET3D_CLASSES, info_format, load_info_pkl, read_mmdet3d_infos, unpickle_info
+from depthlabels.data.mmdet3d import MMDET3D_CLASSES, info_format, load_info_pkl, unpickle_info
 from depthlabels.errors import DatasetError
 from tests.conftest import require_path
 
@@ -52,7 +52,7 @@ def _pose(record) -> np.ndarray:
 # -- mmdet3d v2 ----------------------------------------------------------------------------------------
 def test_demo_lidar2img_is_cam2img_at_lidar2cam_of_the_pkl(demo_pkl):
     raw = _raw(demo_pkl)["data_list"][0]
-    (info,) = read_mmdet3d_infos(demo_pkl)
+    (info,) = load_info_pkl(demo_pkl)
     assert info_format(_raw(demo_pkl)) == "v2"
     assert info.token == "ca9a282c9e77460f8360f564131a8af5"
     assert info.channels == tuple(raw["images"])
@@ -77,7 +77,7 @@ def test_demo_lidar2img_is_cam2img_at_lidar2cam_of_the_pkl(demo_pkl):
 def test_demo_boxes_project_onto_the_pkls_camera_instances(demo_pkl):
     """Independent check of lidar2img and boxes: mmdet3d's cam_instances centre_2d / depth."""
     raw = _raw(demo_pkl)["data_list"][0]
-    (info,) = read_mmdet3d_infos(demo_pkl, classes=None, min_points=None)
+    (info,) = load_info_pkl(demo_pkl, classes=None, min_points=None)
     assert len(info.gt) == len(raw["instances"])
     centres = np.c_[info.gt.boxes[:, :3], np.ones(len(info.gt))]
     checked = 0
@@ -98,25 +98,25 @@ def test_demo_boxes_labels_and_default_filter(demo_pkl):
     raw = _raw(demo_pkl)["data_list"][0]
     categories = _raw(demo_pkl)["metainfo"]["categories"]
     names = sorted(categories, key=categories.get)
-    (everything,) = read_mmdet3d_infos(demo_pkl, classes=None, min_points=None)
+    (everything,) = load_info_pkl(demo_pkl, classes=None, min_points=None)
     np.testing.assert_array_equal(everything.gt.boxes, [ins["bbox_3d"] for ins in raw["instances"]])
     assert list(everything.gt.detection_name) == [names[ins["bbox_label_3d"]] if ins["bbox_label_3d"] >= 0 else ""
                                                   for ins in raw["instances"]]
     assert "" in set(everything.gt.detection_name)  # label -1: a category without detection class
     np.testing.assert_array_equal(everything.gt.velocity, [ins["velocity"] for ins in raw["instances"]])
-    (default,) = read_mmdet3d_infos(demo_pkl)
+    (default,) = load_info_pkl(demo_pkl)
     expected = [i for i, ins in enumerate(raw["instances"])
                 if ins["bbox_label_3d"] >= 0 and names[ins["bbox_label_3d"]] in DETECTION_CLASSES
                 and ins["num_lidar_pts"] + ins["num_radar_pts"] >= 1]
     assert 0 < len(expected) < len(raw["instances"])
     np.testing.assert_array_equal(default.gt.boxes, everything.gt.boxes[expected])
-    (cars,) = read_mmdet3d_infos(demo_pkl, classes=("car",), min_points=None)
+    (cars,) = load_info_pkl(demo_pkl, classes=("car",), min_points=None)
     assert set(cars.gt.detection_name) == {"car"}
 
 
 def test_nus_info_two_samples_class_list_and_point_counts(nus_info_pkl):
     raw = _raw(nus_info_pkl)
-    infos = read_mmdet3d_infos(nus_info_pkl, classes=None, min_points=None)
+    infos = load_info_pkl(nus_info_pkl, classes=None, min_points=None)
     assert [i.token for i in infos] == [d["token"] for d in raw["data_list"]] and len(infos) == 2
     classes = raw["metainfo"]["CLASSES"]
     assert tuple(classes) == MMDET3D_CLASSES
@@ -126,7 +126,7 @@ def test_nus_info_two_samples_class_list_and_point_counts(nus_info_pkl):
         assert info.gt.num_points.tolist() == [i["num_lidar_pts"] + i["num_radar_pts"] for i in d["instances"]]
         assert info.timestamp == round(d["timestamp"] * 1e6)
     # point counts, not the (overwritten upstream) bbox_3d_isvalid, decide min_points
-    (first, _) = read_mmdet3d_infos(nus_info_pkl, classes=None, min_points=1)
+    (first, _) = load_info_pkl(nus_info_pkl, classes=None, min_points=1)
     assert not raw["data_list"][0]["instances"][0]["bbox_3d_isvalid"]
     assert first.gt.boxes[0].tolist() == raw["data_list"][0]["instances"][0]["bbox_3d"]
 
@@ -134,7 +134,7 @@ def test_nus_info_two_samples_class_list_and_point_counts(nus_info_pkl):
 # -- BEVDepth raw records ---------------------------------------------------------------------------------
 def test_bevdepth_lidar2img_from_records_uses_each_cameras_ego_pose(bevdepth_pkl):
     raw = _raw(bevdepth_pkl)[0]
-    (info,) = read_mmdet3d_infos(bevdepth_pkl)
+    (info,) = load_info_pkl(bevdepth_pkl)
     assert info_format(_raw(bevdepth_pkl)) == "records"
     lidar = raw["lidar_infos"]["LIDAR_TOP"]
     lidar2global = _pose(lidar["ego_pose"]) @ _pose(lidar["calibrated_sensor"])
@@ -154,7 +154,7 @@ def test_bevdepth_lidar2img_from_records_uses_each_cameras_ego_pose(bevdepth_pkl
 
 def test_bevdepth_boxes_and_velocities_from_annotation_records(bevdepth_pkl):
     raw = _raw(bevdepth_pkl)[0]
-    (info,) = read_mmdet3d_infos(bevdepth_pkl, classes=None, min_points=None)
+    (info,) = load_info_pkl(bevdepth_pkl, classes=None, min_points=None)
     lidar = raw["lidar_infos"]["LIDAR_TOP"]
     global2lidar = np.linalg.inv(_pose(lidar["ego_pose"]) @ _pose(lidar["calibrated_sensor"]))
     assert list(info.gt.token) == [a["token"] for a in raw["ann_infos"]]
@@ -210,8 +210,8 @@ def test_legacy_infos_give_the_same_sample(demo_pkl, tmp_path):
     legacy = _legacy_from_v2(raw)
     path = tmp_path / "legacy.pkl"
     path.write_bytes(pickle.dumps(legacy))
-    (ours,) = read_mmdet3d_infos(path)
-    (ref,) = read_mmdet3d_infos(demo_pkl)
+    (ours,) = load_info_pkl(path)
+    (ref,) = load_info_pkl(demo_pkl)
     assert info_format(legacy) == "legacy"
     assert ours.channels == ref.channels and ours.token == ref.token
     for a, b in zip(ours.cameras, ref.cameras):
@@ -225,14 +225,14 @@ def test_legacy_infos_give_the_same_sample(demo_pkl, tmp_path):
     old = copy.deepcopy(legacy)
     b = old["infos"][0]["gt_boxes"]
     old["infos"][0]["gt_boxes"] = np.c_[b[:, :3], b[:, 4], b[:, 3], b[:, 5], -b[:, 6] - np.pi / 2]
-    (converted,) = read_mmdet3d_infos(old, legacy_boxes=True)
+    (converted,) = load_info_pkl(old, legacy_boxes=True)
     np.testing.assert_allclose(converted.gt.boxes[:, :6], ref.gt.boxes[:, :6])
     np.testing.assert_allclose(np.angle(np.exp(1j * (converted.gt.boxes[:, 6] - ref.gt.boxes[:, 6]))), 0, atol=1e-12)
     # without a nuScenes version and sizes the image size must be given
     del old["metadata"]
     with pytest.raises(DatasetError, match=r"sample 'ca9a282c9e77460f8360f564131a8af5'.*height/width.*image_size"):
-        read_mmdet3d_infos(old)
-    (sized,) = read_mmdet3d_infos(old, image_size=(450, 800))
+        load_info_pkl(old)
+    (sized,) = load_info_pkl(old, image_size=(450, 800))
     assert sized.image_sizes.tolist() == [[450, 800]] * 6
 
 
@@ -260,8 +260,7 @@ def test_restricted_unpickler_runs_nothing(tmp_path):
     assert obj["y"] == np.float32(2.5) and obj["z"] == {1, 2}
 
 
-def test_load_info_pkl_is_the_reader_with_data_root(demo_pkl, mmdet3d_demo_dir):
-    assert read_mmdet3d_infos is load_info_pkl
+def test_load_info_pkl_joins_data_root(demo_pkl, mmdet3d_demo_dir):
     (info,) = load_info_pkl(demo_pkl, data_root=mmdet3d_demo_dir)
     for cam in info.cameras:
         assert Path(cam.filename).is_file() and Path(cam.filename).parent == mmdet3d_demo_dir
@@ -270,22 +269,22 @@ def test_load_info_pkl_is_the_reader_with_data_root(demo_pkl, mmdet3d_demo_dir):
 
 def test_pkl_errors(tmp_path, demo_pkl):
     with pytest.raises(DatasetError, match="info pkl not found"):
-        read_mmdet3d_infos(tmp_path / "nope.pkl")
+        load_info_pkl(tmp_path / "nope.pkl")
     bad = tmp_path / "bad.pkl"
     bad.write_bytes(demo_pkl.read_bytes()[:1000])
     with pytest.raises(DatasetError, match=r"bad\.pkl: not a readable pickle"):
-        read_mmdet3d_infos(bad)
+        load_info_pkl(bad)
     with pytest.raises(DatasetError, match="unrecognised info layout"):
-        read_mmdet3d_infos({"samples": []})
+        load_info_pkl({"samples": []})
     raw = _raw(demo_pkl)
     del raw["data_list"][0]["ego2global"]
     with pytest.raises(DatasetError, match="sample 'ca9a282c9e77460f8360f564131a8af5': field 'ego2global'"):
-        read_mmdet3d_infos(raw)
+        load_info_pkl(raw)
     raw = _raw(demo_pkl)
     raw["data_list"][0]["images"]["CAM_BACK"]["cam2img"] = [[1.0, 0.0], [0.0, 1.0]]
     with pytest.raises(DatasetError, match=r"field 'images\.CAM_BACK\.cam2img'.*\(3, 3\)"):
-        read_mmdet3d_infos(raw)
+        load_info_pkl(raw)
     raw = _raw(demo_pkl)
     raw["metainfo"]["dataset"] = "other"
     with pytest.raises(DatasetError, match="image_size"):
-        read_mmdet3d_infos(raw)
+        load_info_pkl(raw)

@@ -378,7 +378,7 @@ def test_splits_use_official_scene_names(synth_root, tables):
 
 
 def test_trainval_names_and_overflow():
-    from depthlabels.data.synth import _scene_names
+    from depthlabels.data.synth._dataset import _scene_names
 
     train, val = _scene_names("v1.0-trainval", 860, None)
     assert len(val) == 150 and set(val) == set(split_scenes("val", "v1.0-trainval"))
@@ -616,7 +616,7 @@ def test_devkit_loads_and_evaluates(tmp_path, version):
     for token, devkit_velocity in doc["velocities"].items():
         np.testing.assert_allclose(ours[token], devkit_velocity, rtol=1e-9, atol=1e-9)
     assert any(np.isnan(v).all() for v in doc["velocities"].values())
-    from depthlabels.data._synth_sensors import box_corners_wlh  # corner order = devkit Box.corners()
+    from depthlabels.data.synth._sensors import box_corners_wlh  # corner order = devkit Box.corners()
 
     anns = {a["token"]: a for a in ds.tables["sample_annotation"]}
     for token, corners in doc["corners"].items():

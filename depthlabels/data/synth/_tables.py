@@ -1,4 +1,4 @@
-"""Turn simulated scenes (:class:`._synth_world.SceneWorld`) into the 13 nuScenes tables.
+"""Turn simulated scenes (:class:`._world.SceneWorld`) into the 13 nuScenes tables.
 
 Record shapes follow the nuScenes v1.0 schema (field names, order and JSON types as in the
 real ``v1.0-*/*.json`` files): tokens are 32 hex digits, timestamps integer microseconds,
@@ -11,7 +11,7 @@ import datetime
 
 import numpy as np
 
-from ._synth_constants import (
+from ._constants import (
     ATTRIBUTES,
     CATEGORIES,
     IMAGE_SIZE,
@@ -20,8 +20,8 @@ from ._synth_constants import (
     category_description,
     fixed_token,
 )
-from ._synth_geometry import quat_from_yaw
-from ._synth_world import SceneWorld
+from ._geometry import quat_from_yaw
+from ._world import SceneWorld
 
 __all__ = ["TABLE_NAMES", "static_tables", "scene_tables", "random_tokens"]
 

@@ -3,7 +3,7 @@
 Frames and units: global = the nuScenes world frame (x east-ish, y north-ish, z up, ground at
 z = 0), metres, radians, microseconds for timestamps. The ego drives along a constant-curvature
 arc; objects either move with constant velocity in the global frame or (one car per scene)
-keep a fixed offset beside the ego. :mod:`._synth_tables` turns a :class:`SceneWorld` into
+keep a fixed offset beside the ego. :mod:`._tables` turns a :class:`SceneWorld` into
 nuScenes records.
 """
 
@@ -13,8 +13,9 @@ import dataclasses
 
 import numpy as np
 
-from ._synth_constants import CAMERAS, CATEGORIES, LIDAR, LOCATIONS, RADAR
-from ._synth_geometry import quat_from_axis, quat_from_matrix, quat_from_yaw, quat_mul, quat_to_matrix, small_rotation
+from ._constants import CAMERAS, CATEGORIES, LIDAR, LOCATIONS, RADAR
+from ...geometry import quaternion_about_axis, quaternion_multiply, quaternion_to_rotation, rotation_to_quaternion
+from ._geometry import quat_from_yaw, small_rotation
 
 __all__ = ["SensorCalib", "SceneWorld", "simulate_scene", "SAMPLE_PERIOD_US"]
 
@@ -141,7 +142,7 @@ def _ego_pose(traj: dict, t_us: np.ndarray, start_us: int) -> tuple[np.ndarray, 
     trans = np.stack([traj["x0"] + dx, traj["y0"] + dy, np.zeros_like(t)], axis=-1)
     pitch = traj["pitch_amp"] * np.sin(2 * np.pi * t / 7.0 + traj["phase"])
     roll = traj["roll_amp"] * np.sin(2 * np.pi * t / 5.0 + 2 * traj["phase"])
-    rot = quat_mul(quat_from_yaw(yaw), quat_mul(quat_from_axis(1, pitch), quat_from_axis(0, roll)))
+    rot = quaternion_multiply(quat_from_yaw(yaw), quaternion_multiply(quaternion_about_axis(1, pitch), quaternion_about_axis(0, roll)))
     return trans, rot, yaw
 
 
@@ -149,9 +150,9 @@ def _rig(rng: np.random.Generator) -> list[SensorCalib]:
     """This scene's calibration: the nominal rig with ~5 mm / ~0.2 deg / ~0.2 % jitter."""
     calibs = []
     name, t_lidar, q_lidar = LIDAR
-    r_lidar = quat_to_matrix(np.array(q_lidar)) @ small_rotation(rng, np.deg2rad(0.1))
+    r_lidar = quaternion_to_rotation(np.array(q_lidar)) @ small_rotation(rng, np.deg2rad(0.1))
     calibs.append(SensorCalib(name, "lidar", np.array(t_lidar) + rng.normal(0, 0.005, 3),
-                              quat_from_matrix(r_lidar), None, 0))
+                              rotation_to_quaternion(r_lidar), None, 0))
     # camera (x right, y down, z forward) -> ego (x forward, y left, z up) at yaw 0
     base = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
     for channel, t_cam, yaw_deg, focal, (cx, cy), offset_s in CAMERAS:
@@ -161,11 +162,11 @@ def _rig(rng: np.random.Generator) -> list[SensorCalib]:
         f = focal * (1.0 + rng.normal(0, 0.002))
         k = np.array([[f, 0.0, cx + rng.normal(0, 2.0)], [0.0, f, cy + rng.normal(0, 2.0)], [0.0, 0.0, 1.0]])
         calibs.append(SensorCalib(channel, "camera", np.array(t_cam) + rng.normal(0, 0.005, 3),
-                                  quat_from_matrix(rot), k, int(round(offset_s * 1e6))))
+                                  rotation_to_quaternion(rot), k, int(round(offset_s * 1e6))))
     name, t_radar, yaw_deg, _, _ = RADAR
-    r_radar = quat_to_matrix(quat_from_yaw(np.deg2rad(yaw_deg))) @ small_rotation(rng, np.deg2rad(0.2))
+    r_radar = quaternion_to_rotation(quat_from_yaw(np.deg2rad(yaw_deg))) @ small_rotation(rng, np.deg2rad(0.2))
     calibs.append(SensorCalib(name, "radar", np.array(t_radar) + rng.normal(0, 0.005, 3),
-                              quat_from_matrix(r_radar), None, int(rng.integers(-30_000, 30_000))))
+                              rotation_to_quaternion(r_radar), None, int(rng.integers(-30_000, 30_000))))
     return calibs
 
 

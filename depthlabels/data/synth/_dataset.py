@@ -1,22 +1,4 @@
-"""A synthetic nuScenes-format dataset: tables the official devkit loads, sensor files, detections.
-
-One call writes a whole dataroot::
-
-    write_synthetic_dataset("out/synth", scenes=2, samples=10, seed=0)   # -> out/synth
-
-``out/synth/v1.0-mini/*.json`` are the 13 nuScenes tables (plus ``splits.json``),
-``out/synth/maps/*.png`` the map rasters they reference, ``out/synth/results.json`` noisy
-detections of the val scenes in the submission format, and optionally LiDAR sweeps
-(``--lidar``) and camera JPEGs (``--images``) under ``samples/`` and ``sweeps/``.
-
-The building blocks are public so a test can make a controlled case: build the tables in
-memory (:func:`synthetic_tables`), edit the records, write them (:func:`write_tables`), make
-detections from the edited tables (:func:`synthetic_results` with a :class:`DetectionNoise`,
-e.g. ``DetectionNoise.perfect()``), edit those and write them (:func:`write_results`).
-docs/synth.md describes the world, the rig and every knob.
-
-Everything is deterministic for a seed: the same arguments give the same bytes.
-"""
+"""The generator's entry points: build the tables, write them, the sensor files and detections."""
 
 from __future__ import annotations
 
@@ -28,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
-from ._synth_constants import CAMERAS, LIDAR, RADAR
-from ._synth_results import DetectionNoise, annotation_velocities, make_results
-from ._synth_tables import TABLE_NAMES, map_records, scene_tables, static_tables
-from ._synth_world import simulate_scene
+from ...errors import ConfigError
+from ._constants import CAMERAS, LIDAR, RADAR
+from ._results import DetectionNoise, annotation_velocities, make_results
+from ._tables import TABLE_NAMES, map_records, scene_tables, static_tables
+from ._world import simulate_scene
 
 __all__ = [
     "VERSIONS",
@@ -107,7 +89,7 @@ class SyntheticDataset:
         This is the origin of the devkit's ``ego_dist`` (class-range filter), so e.g. a box at
         ``ego_translation(t) + [50, 0, z]`` is exactly 50 m from the ego for the evaluation.
         """
-        from ._synth_results import _lidar_ego_positions
+        from ._results import _lidar_ego_positions
 
         return _lidar_ego_positions(self.tables, [sample_token])[0]
 
@@ -120,7 +102,7 @@ def _check_int(name: str, value, minimum: int) -> int:
 
 def _scene_names(version: str, scenes: int, val_scenes: int | None) -> tuple[list[str], list[str]]:
     """(train names, val names): real official names; train overflows to scene-1111, ... if needed."""
-    from .splits import split_scenes
+    from ..splits import split_scenes
 
     train_split, val_split = VERSIONS[version]
     official_train = sorted(split_scenes(train_split, version))
@@ -281,7 +263,7 @@ def synthetic_results(
     -------
     dict
         ``{"meta": {...}, "results": {sample_token: [box, ...]}}`` with every sample of the split
-        as a key (see :func:`depthlabels.data._synth_results.make_results` for the box fields).
+        as a key (see :func:`depthlabels.data.synth._results.make_results` for the box fields).
     """
     seed = dataset.seed if seed is None else _check_int("seed", seed, 0)
     noise = DetectionNoise() if noise is None else noise
@@ -315,7 +297,7 @@ def write_sensor_files(out: str | Path, dataset: SyntheticDataset, *, lidar: boo
     list of Path
         The files written.
     """
-    from ._synth_sensors import write_images, write_lidar
+    from ._sensors import write_images, write_lidar
 
     seed = dataset.seed if seed is None else _check_int("seed", seed, 0)
     out = _prepare_dir(Path(out), "out")

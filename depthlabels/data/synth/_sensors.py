@@ -11,15 +11,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ._synth_constants import (
+from ._constants import (
     LIDAR_AZIMUTHS,
     LIDAR_BEAMS,
     LIDAR_ELEVATIONS_DEG,
     LIDAR_MAX_RANGE,
 )
-from ..boxes import BOX_EDGES, CORNER_SIGNS
-from ..geometry import yaw_from_quaternion
-from ._synth_geometry import quat_from_yaw, quat_to_matrix
+from ...boxes import BOX_EDGES, CORNER_SIGNS
+from ...geometry import quaternion_to_rotation, yaw_from_quaternion
+from ._geometry import quat_from_yaw
 
 __all__ = ["TableIndex", "lidar_points", "box_corners_wlh", "write_lidar", "write_images"]
 
@@ -45,7 +45,7 @@ class TableIndex:
     def pose_matrix(self, record: dict) -> np.ndarray:
         """4x4 transform of a record with 'rotation' (w, x, y, z) and 'translation'."""
         m = np.eye(4)
-        m[:3, :3] = quat_to_matrix(np.asarray(record["rotation"], dtype=np.float64))
+        m[:3, :3] = quaternion_to_rotation(np.asarray(record["rotation"], dtype=np.float64))
         m[:3, 3] = record["translation"]
         return m
 
@@ -74,7 +74,7 @@ class TableIndex:
         center = np.array([a["translation"] for a in current], dtype=np.float64).reshape(n, 3)
         size = np.array([a["size"] for a in current], dtype=np.float64).reshape(n, 3)
         quat = np.array([a["rotation"] for a in current], dtype=np.float64).reshape(n, 4)
-        rotation = quat_to_matrix(quat) if n else np.zeros((0, 3, 3))
+        rotation = quaternion_to_rotation(quat) if n else np.zeros((0, 3, 3))
         if not sd["is_key_frame"] and sample["prev"]:
             prev_sample = self.by_token["sample"][sample["prev"]]
             t0, t1 = prev_sample["timestamp"], sample["timestamp"]
@@ -88,7 +88,7 @@ class TableIndex:
                 yaw0 = yaw_from_quaternion(np.asarray(p["rotation"], dtype=np.float64))
                 yaw1 = yaw_from_quaternion(quat[i])
                 yaw = yaw0 + frac * np.angle(np.exp(1j * (yaw1 - yaw0)))
-                rotation[i] = quat_to_matrix(quat_from_yaw(yaw))
+                rotation[i] = quaternion_to_rotation(quat_from_yaw(yaw))
         num_lidar = np.array([a["num_lidar_pts"] for a in current], dtype=np.int64)
         categories = [self.category_of_instance[a["instance_token"]] for a in current]
         return center, size, rotation, num_lidar, categories

@@ -1,24 +1,21 @@
 """Small vectorized rotation helpers for the synthetic generator (quaternions are (w, x, y, z)).
 
-The quaternion algebra is :mod:`depthlabels.geometry`'s (re-exported here under the generator's
-short names); what is left is specific to the generator.
+The quaternion algebra is :mod:`depthlabels.geometry`'s (imported from there by its users); what is
+left is specific to the generator.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import quaternion_about_axis as quat_from_axis
-from ..geometry import quaternion_multiply as quat_mul
-from ..geometry import quaternion_to_rotation as quat_to_matrix
-from ..geometry import rotation_to_quaternion as quat_from_matrix
+from ...geometry import quaternion_about_axis, quaternion_multiply, quaternion_to_rotation
 
-__all__ = ["quat_from_yaw", "quat_from_axis", "quat_mul", "quat_to_matrix", "quat_from_matrix", "yaw_matrix", "small_rotation"]
+__all__ = ["quat_from_yaw", "yaw_matrix", "small_rotation"]
 
 
 def quat_from_yaw(yaw: np.ndarray) -> np.ndarray:
     """Quaternions (..., 4) (w, x, y, z) of rotations by ``yaw`` (..., rad) about +z."""
-    return quat_from_axis(2, yaw)
+    return quaternion_about_axis(2, yaw)
 
 
 def yaw_matrix(yaw: np.ndarray) -> np.ndarray:
@@ -30,5 +27,5 @@ def yaw_matrix(yaw: np.ndarray) -> np.ndarray:
 def small_rotation(rng: np.random.Generator, sigma_rad: float) -> np.ndarray:
     """A random 3x3 rotation with independent roll/pitch/yaw perturbations of std ``sigma_rad``."""
     angles = rng.normal(0.0, sigma_rad, size=3)
-    q = quat_mul(quat_from_axis(2, angles[2]), quat_mul(quat_from_axis(1, angles[1]), quat_from_axis(0, angles[0])))
-    return quat_to_matrix(q)
+    q = quaternion_multiply(quaternion_about_axis(2, angles[2]), quaternion_multiply(quaternion_about_axis(1, angles[1]), quaternion_about_axis(0, angles[0])))
+    return quaternion_to_rotation(q)

@@ -13,16 +13,14 @@ import dataclasses
 
 import numpy as np
 
-from ..errors import ConfigError, DatasetError
-from ..geometry import yaw_from_quaternion
-from .categories import CAMERA_ONLY_META, CATEGORY_TO_DETECTION, CLASS_ATTRIBUTES, DETECTION_CLASSES
-from ._synth_constants import CATEGORIES
-from ._synth_geometry import quat_from_yaw
+from ...errors import ConfigError, DatasetError
+from ...geometry import yaw_from_quaternion
+from ..categories import CAMERA_ONLY_META, CATEGORY_TO_DETECTION, CLASS_ATTRIBUTES, DETECTION_CLASSES
+from ._constants import CATEGORIES
+from ._geometry import quat_from_yaw
 
-__all__ = ["DetectionNoise", "make_results", "annotation_velocities", "DETECTION_ATTRIBUTES"]
+__all__ = ["DetectionNoise", "make_results", "annotation_velocities"]
 
-#: attribute names valid for each detection class (the devkit's detection_name_to_rel_attributes)
-DETECTION_ATTRIBUTES = CLASS_ATTRIBUTES
 _FAMILY = {"car": 0, "truck": 0, "bus": 0, "trailer": 0, "construction_vehicle": 0,
            "pedestrian": 1, "motorcycle": 2, "bicycle": 2, "traffic_cone": 3, "barrier": 3}
 
@@ -234,7 +232,7 @@ def make_results(
             det_cls[i] = family[int(pick[i] * len(family))]
     det_attr = []
     for i in range(n):
-        valid = DETECTION_ATTRIBUTES[DETECTION_CLASSES[det_cls[i]]]
+        valid = CLASS_ATTRIBUTES[DETECTION_CLASSES[det_cls[i]]]
         a = attr[i] if attr[i] in valid else ""
         if valid and (not a or wrong_attr[i]):
             a = valid[int(pick_attr[i] * len(valid))]
@@ -295,7 +293,7 @@ def make_results(
     out_cls.append(fp_cls)
     pick_fp = rng.random(m)
     for j in range(m):
-        valid = DETECTION_ATTRIBUTES[DETECTION_CLASSES[fp_cls[j]]]
+        valid = CLASS_ATTRIBUTES[DETECTION_CLASSES[fp_cls[j]]]
         out_attr.append(valid[int(pick_fp[j] * len(valid))] if valid else "")
     out_score.append(1.0 / (1.0 + np.exp(-rng.normal(-2.0, 0.8, m))))
 
