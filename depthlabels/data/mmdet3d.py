@@ -39,6 +39,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from .categories import CATEGORY_TO_DETECTION, DETECTION_CLASSES, MMDET3D_CLASSES
+from .gt_rules import keep_boxes, velocity_to_lidar
 from .info import CameraInfo, GTBoxes, LidarInfo, SampleInfo
 
 __all__ = ["load_info_pkl", "unpickle_info", "info_format", "MMDET3D_CLASSES"]
@@ -233,19 +234,6 @@ def _micro(ts: Any) -> int:
     return int(round(value * 1e6)) if value < 1e11 else int(round(value))
 
 
-def _select(detection: list[str], points: np.ndarray | None, valid: np.ndarray | None, classes, min_points):
-    keep = np.ones(len(detection), dtype=bool)
-    if classes is not None:
-        wanted = set(classes)
-        keep &= np.array([d in wanted for d in detection], dtype=bool)
-    if min_points is not None:
-        if points is not None:
-            keep &= points >= min_points
-        elif valid is not None and min_points >= 1:
-            keep &= valid
-    return keep
-
-
 # -- v2 ----------------------------------------------------------------------------------------------
 def _from_v2(info, label_names, *, data_root, classes, min_points, image_size) -> SampleInfo:
     from ..geometry import intrinsics_4x4
@@ -283,7 +271,7 @@ def _from_v2(info, label_names, *, data_root, classes, min_points, image_size) -
     valid = np.array([bool(ins.get("bbox_3d_isvalid", True)) for ins in instances], dtype=bool)
     velocity = np.array([ins.get("velocity", (math.nan, math.nan)) for ins in instances],
                         dtype=np.float64).reshape(n, 2)
-    keep = _select(detection, n_lidar + n_radar if has_points else None, valid, classes, min_points)
+    keep = keep_boxes(detection, n_lidar + n_radar if has_points else None, valid, classes, min_points)
     from ..boxes import boxes_from_mmdet3d
 
     gt = GTBoxes.build(
@@ -349,7 +337,7 @@ def _from_legacy(info, *, data_root, classes, min_points, image_size, legacy_box
     n_radar = np.asarray(info.get("num_radar_pts", np.zeros(n)), dtype=np.int64).reshape(n)
     valid = np.asarray(info.get("valid_flag", np.ones(n, dtype=bool)), dtype=bool).reshape(n)
     velocity = np.asarray(info.get("gt_velocity", np.full((n, 2), np.nan)), dtype=np.float64).reshape(n, 2)
-    keep = _select(detection, n_lidar + n_radar if has_points else None, valid, classes, min_points)
+    keep = keep_boxes(detection, n_lidar + n_radar if has_points else None, valid, classes, min_points)
     from ..boxes import boxes_from_mmdet3d
 
     gt = GTBoxes.build(
@@ -406,7 +394,7 @@ def _from_records(info, *, data_root, classes, min_points, image_size) -> Sample
     detection = [CATEGORY_TO_DETECTION.get(c, "") for c in category]
     n_lidar = np.array([a.get("num_lidar_pts", -1) for a in anns], dtype=np.int64)
     n_radar = np.array([a.get("num_radar_pts", 0) for a in anns], dtype=np.int64)
-    keep = _select(detection, n_lidar + n_radar, None, classes, min_points)
+    keep = keep_boxes(detection, n_lidar + n_radar, None, classes, min_points)
     kept = [a for a, k in zip(anns, keep) if k]
     n = len(kept)
     boxes = boxes_from_annotations(
@@ -416,9 +404,7 @@ def _from_records(info, *, data_root, classes, min_points, image_size) -> Sample
         lidar_calib, lidar_pose,
     )
     velocity_global = np.array([a.get("velocity", (math.nan,) * 3) for a in kept], dtype=np.float64).reshape(n, 3)
-    v = velocity_global.copy()
-    v[:, 2] = 0.0
-    velocity = (v @ ego2global[:3, :3] @ lidar2ego[:3, :3])[:, :2]
+    velocity = velocity_to_lidar(velocity_global, lidar2ego, ego2global)
     gt = GTBoxes.build(
         boxes,
         category=[c for c, k in zip(category, keep) if k],

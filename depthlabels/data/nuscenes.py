@@ -22,25 +22,32 @@ Differences from ``nuscenes.NuScenes`` (all documented in docs/data.md):
 from __future__ import annotations
 
 import gc
+import itertools
 import logging
 import math
 from operator import attrgetter
 from pathlib import Path
-from typing import Any, Collection, Iterable, Sequence, ValuesView
+from types import MappingProxyType
+from typing import Any, Callable, Collection, Iterable, Iterator, Mapping, Sequence, ValuesView
 
 import numpy as np
 
 from ..errors import DatasetError
+from .gt_rules import box_velocities
 from ._tables import (
     TABLE_NAMES,
     KeyFrameFlag,
     TokenOnly,
+    decode_chunks,
     decode_table,
     decode_table_filtered,
     record_error,
 )
 
-__all__ = ["NuScenesTables", "CAMERA_ORDER", "CORE_TABLES"]
+__all__ = ["NuScenesTables", "CAMERA_ORDER", "CORE_TABLES", "TABLE_NAMES", "ALL_SAMPLES", "record_error"]
+
+#: The split name that selects every sample (``--split all``).
+ALL_SAMPLES = "all"
 
 log = logging.getLogger(__name__)
 
@@ -135,6 +142,7 @@ class NuScenesTables:
                     wanted.update(_LOADED_WITH[name])
             self._wanted = frozenset(wanted)
         self._index: dict[str, dict[str, Any]] = {}
+        self._rows: dict[str, Mapping[str, int]] = {}
         # millions of new objects would trigger many full collections that find nothing
         gc_was_enabled = gc.isenabled()
         gc.disable()
@@ -152,22 +160,23 @@ class NuScenesTables:
         self._channels = self._camera_channels()
 
     # -- loading ----------------------------------------------------------------------------
-    def _path(self, table: str) -> Path:
+    def table_path(self, table: str) -> Path:
+        """The file of ``table``: ``DATAROOT/VERSION/<table>.json``."""
         return self.table_root / f"{table}.json"
 
     def _load(self) -> None:
         for name in ("sensor", "calibrated_sensor"):
-            self._index[name] = self._indexed(name, decode_table(self._path(name), name))
+            self._index[name] = self._indexed(name, decode_table(self.table_path(name), name))
         if self.keyframes_only:
             # sweeps and their ego poses are dropped before their records are built
             self._index["sample_data"] = self._indexed("sample_data", decode_table_filtered(
-                self._path("sample_data"), "sample_data", KeyFrameFlag, attrgetter("is_key_frame")))
+                self.table_path("sample_data"), "sample_data", KeyFrameFlag, attrgetter("is_key_frame")))
             used_poses = set(map(attrgetter("ego_pose_token"), self._index["sample_data"].values()))
             self._index["ego_pose"] = self._indexed("ego_pose", decode_table_filtered(
-                self._path("ego_pose"), "ego_pose", TokenOnly, used_poses))
+                self.table_path("ego_pose"), "ego_pose", TokenOnly, used_poses))
         for name in TABLE_NAMES:
             if name not in self._index and name in self._wanted:
-                self._index[name] = self._indexed(name, decode_table(self._path(name), name))
+                self._index[name] = self._indexed(name, decode_table(self.table_path(name), name))
 
     def _indexed(self, name: str, records: list[Any]) -> dict[str, Any]:
         index = dict(zip(map(_TOKEN, records), records))
@@ -175,7 +184,7 @@ class NuScenesTables:
             seen: set[str] = set()
             for r in records:
                 if r.token in seen:
-                    raise record_error(self._path(name), r.token, "token", "duplicate token")
+                    raise record_error(self.table_path(name), r.token, "token", "duplicate token")
                 seen.add(r.token)
         return index
 
@@ -195,8 +204,8 @@ class NuScenesTables:
                 value = getattr(r, field)
                 if value not in targets and not ((table, field) in _OPTIONAL_REFS and value == ""):
                     raise record_error(
-                        self._path(table), r.token, field,
-                        f"points to {target} {value!r}, which is not in {self._path(target).name}",
+                        self.table_path(table), r.token, field,
+                        f"points to {target} {value!r}, which is not in {self.table_path(target).name}",
                     )
         if "sample_annotation" not in self._index:
             return
@@ -209,7 +218,7 @@ class NuScenesTables:
                 for tok in ann.attribute_tokens:
                     if tok not in attributes:
                         raise record_error(
-                            self._path("sample_annotation"), ann.token, "attribute_tokens",
+                            self.table_path("sample_annotation"), ann.token, "attribute_tokens",
                             f"points to attribute {tok!r}, which is not in attribute.json",
                         )
         links = set(map(attrgetter("prev"), anns.values())) | set(map(attrgetter("next"), anns.values()))
@@ -217,7 +226,7 @@ class NuScenesTables:
         cut = len(links.difference(anns.keys()))
         if cut:
             log.info("%s: %d prev/next links point to annotations absent from the table; "
-                     "treated as chain ends", self._path("sample_annotation"), cut)
+                     "treated as chain ends", self.table_path("sample_annotation"), cut)
 
     def _decorate_sample_data(self) -> None:
         calibs = self._index["calibrated_sensor"]
@@ -230,16 +239,16 @@ class NuScenesTables:
     def _check_calibration(self) -> None:
         sensors = self._index["sensor"]
         calibs = list(self._index["calibrated_sensor"].values())
-        _check_poses(self._path("calibrated_sensor"), calibs)
-        path = self._path("calibrated_sensor")
+        _check_poses(self.table_path("calibrated_sensor"), calibs)
+        path = self.table_path("calibrated_sensor")
         cameras = [cs for cs in calibs if sensors[cs.sensor_token].modality == "camera"]
         if not _intrinsics_ok(cameras):  # the per-record check names the first bad one
             for cs in cameras:
                 _check_intrinsic(path, cs)
-        _check_poses(self._path("ego_pose"), list(self._index["ego_pose"].values()))
+        _check_poses(self.table_path("ego_pose"), list(self._index["ego_pose"].values()))
 
     def _check_image_sizes(self) -> None:
-        path = self._path("sample_data")
+        path = self.table_path("sample_data")
         cameras = [sd for sd in self._index["sample_data"].values()
                    if sd.sensor_modality == "camera" and sd.is_key_frame]
         widths = list(map(attrgetter("width"), cameras))
@@ -268,7 +277,7 @@ class NuScenesTables:
             for ann in self._index["sample_annotation"].values():
                 self._anns_of[ann.sample_token].append(ann)
         else:  # any per-sample annotation read (e.g. load_sample) names the missing table
-            self._anns_of = _NotLoaded(self._path("sample_annotation"))
+            self._anns_of = _NotLoaded(self.table_path("sample_annotation"))
         scenes = self._index["scene"]
         self._samples_of_scene: dict[str, list[Any]] = {t: [] for t in scenes}
         for s in samples.values():
@@ -279,21 +288,21 @@ class NuScenesTables:
         self._scene_by_name: dict[str, Any] = {}
         for sc in scenes.values():
             if sc.name in self._scene_by_name:
-                raise record_error(self._path("scene"), sc.token, "name", f"duplicate scene name {sc.name!r}")
+                raise record_error(self.table_path("scene"), sc.token, "name", f"duplicate scene name {sc.name!r}")
             self._scene_by_name[sc.name] = sc
 
     def _pick_lidar(self, requested: str | None) -> str:
         lidars = sorted({s.channel for s in self._index["sensor"].values() if s.modality == "lidar"})
         if requested is not None:
             if requested not in lidars:
-                raise DatasetError(f"{self._path('sensor')}: no lidar sensor with channel {requested!r} "
+                raise DatasetError(f"{self.table_path('sensor')}: no lidar sensor with channel {requested!r} "
                                    f"(lidar channels: {lidars})")
             return requested
         if "LIDAR_TOP" in lidars:
             return "LIDAR_TOP"
         if len(lidars) == 1:
             return lidars[0]
-        raise DatasetError(f"{self._path('sensor')}: field 'channel': no LIDAR_TOP and {len(lidars)} lidar "
+        raise DatasetError(f"{self.table_path('sensor')}: field 'channel': no LIDAR_TOP and {len(lidars)} lidar "
                            f"channels {lidars}; pass lidar_channel=")
 
     def _camera_channels(self) -> tuple[str, ...]:
@@ -301,15 +310,25 @@ class NuScenesTables:
         return tuple(c for c in CAMERA_ORDER if c in cams) + tuple(sorted(cams.difference(CAMERA_ORDER)))
 
     # -- access -------------------------------------------------------------------------------
+    # Two kinds of answer: records (the decoder's ``msgspec.Struct`` objects, attributes named as
+    # the JSON fields, arrays as tuples, shared with the reader: read, never modify) for code
+    # that reads many of them, and dicts (shallow copies) for everything else.
     def _table_index(self, table: str) -> dict[str, Any]:
         index = self._index.get(table)
         if index is None:
             if table in TABLE_NAMES:
-                raise DatasetError(f"{self._path(table)}: table {table!r} was not loaded (tables=...)")
+                raise DatasetError(f"{self.table_path(table)}: table {table!r} was not loaded (tables=...)")
             raise DatasetError(f"{self.table_root}: unknown table {table!r} (tables: {', '.join(TABLE_NAMES)})")
         return index
 
-    def _record(self, table: str, token: str) -> Any:
+    def record(self, table: str, token: str) -> Any:
+        """The record of ``table`` with ``token`` (a read-only ``msgspec.Struct``, see above).
+
+        Raises
+        ------
+        DatasetError
+            Unknown or not loaded table, or no record with that token (the message names both).
+        """
         index = self._table_index(table)
         record = index.get(token)
         if record is None:
@@ -318,35 +337,45 @@ class NuScenesTables:
                 extra = " (only keyframe sample_data are loaded)"
             elif table == "ego_pose" and self.keyframes_only:
                 extra = " (only ego poses of keyframe sample_data are loaded)"
-            raise DatasetError(f"{self._path(table)}: no record with token {token!r}{extra}")
+            raise DatasetError(f"{self.table_path(table)}: no record with token {token!r}{extra}")
         return record
 
     def get(self, table: str, token: str) -> dict[str, Any]:
-        """The record of ``table`` with ``token``, as a dict (a shallow copy; the kept fields only).
-
-        Raises
-        ------
-        DatasetError
-            Unknown table, or no record with that token (the message names both).
-        """
-        return _asdict(self._record(table, token))
+        """:meth:`record` as a dict (a shallow copy; the kept fields only)."""
+        return _asdict(self.record(table, token))
 
     def table(self, name: str) -> list[dict[str, Any]]:
         """All records of table ``name`` as dicts, in file order (built on each call: O(n))."""
         return [_asdict(r) for r in self._table_index(name).values()]
 
     def records(self, name: str) -> ValuesView[Any]:
-        """All records of table ``name``, in file order, without copies: a read-only view.
-
-        The records are the decoder's ``msgspec.Struct`` objects (attributes named as the
-        JSON fields, arrays as tuples; see :mod:`depthlabels.data._tables`). They are shared
-        with the reader: do not modify them. O(1); use :meth:`table` for dicts.
-        """
+        """All records of table ``name``, in file order (row order), without copies: a read-only view. O(1)."""
         return self._table_index(name).values()
+
+    def rows(self, name: str) -> Mapping[str, int]:
+        """Token -> row (the position in :meth:`records`) of table ``name``; built once, read-only."""
+        rows = self._rows.get(name)
+        if rows is None:
+            rows = self._rows[name] = MappingProxyType(dict(zip(self._table_index(name), itertools.count())))
+        return rows
+
+    def has_record(self, table: str, token: str) -> bool:
+        """Whether the loaded ``table`` has a record with ``token``."""
+        return token in self._table_index(table)
 
     def loaded_tables(self) -> tuple[str, ...]:
         """Names of the tables this reader loaded (all 13 unless ``tables=`` was given)."""
         return tuple(name for name in TABLE_NAMES if name in self._index)
+
+    def decode_chunks(self, name: str, struct: type, chunk: int = 4096) -> Iterator[list[Any]]:
+        """Decode table ``name`` from its file, a chunk of ``struct`` records at a time, in file order.
+
+        For column-wise readers of a table not loaded here (the evaluation's
+        ``sample_annotation``): ``struct`` is a ``msgspec.Struct`` naming the fields to keep.
+        Errors (malformed record, wrong type) are :class:`~depthlabels.errors.DatasetError`
+        naming file, record token and field (:func:`depthlabels.data._tables.decode_chunks`).
+        """
+        return decode_chunks(self.table_path(name), name, struct, chunk)
 
     def __len__(self) -> int:
         """Number of samples."""
@@ -362,28 +391,35 @@ class NuScenesTables:
 
     def scene_of_sample(self, sample_token: str) -> dict[str, Any]:
         """The ``scene`` record (dict) the sample belongs to."""
-        return _asdict(self._index["scene"][self._record("sample", sample_token).scene_token])
+        return _asdict(self._index["scene"][self.record("sample", sample_token).scene_token])
 
     def scene_names(self) -> list[str]:
         """Names of all scenes, sorted."""
         return [sc.name for sc in self._scene_order]
 
-    def sample_tokens(self, split: str | Path | Sequence[str] | None = None) -> list[str]:
+    def sample_tokens(self, split: str | Path | Sequence[str] | None = None, *, strict: bool = False,
+                      warn: Callable[[str], None] | None = None) -> list[str]:
         """Sample tokens ordered by scene name, then timestamp.
 
         Parameters
         ----------
         split : str, Path, sequence of str or None
-            ``None``: every sample. A split name (``"train"``, ``"val"``, ``"test"``,
-            ``"mini_train"``, ``"mini_val"`` or a key of ``VERSION/splits.json``), a path to a
-            text file of scene names or sample tokens (one per line), or a sequence of scene
-            names / sample tokens. See :func:`depthlabels.data.splits.resolve_split`.
+            ``None`` or ``"all"``: every sample. A split name (``"train"``, ``"val"``,
+            ``"test"``, ``"mini_train"``, ``"mini_val"`` or a key of ``VERSION/splits.json``), a
+            path to a text file of scene names or sample tokens (one per line), or a sequence
+            of scene names / sample tokens. See :func:`depthlabels.data.splits.resolve_split`.
+        strict : bool
+            Scenes / entries of the split absent from the tables are an error (DatasetError)
+            instead of a warning (the present ones are used, as mmdet3d's converter does).
+        warn : callable, optional
+            Receives that warning line (default: logged).
         """
-        if split is None:
+        if split is None or (isinstance(split, str) and split == ALL_SAMPLES):
             return [s.token for sc in self._scene_order for s in self._samples_of_scene[sc.token]]
         from .splits import resolve_split
 
-        scene_names, sample_tokens = resolve_split(self, split)
+        scene_names, sample_tokens = resolve_split(split, self.scene_names(), self._index["sample"].keys(),
+                                                   version=self.version, dataroot=self.dataroot, strict=strict, warn=warn)
         wanted = set(sample_tokens)
         out = []
         for sc in self._scene_order:
@@ -391,47 +427,48 @@ class NuScenesTables:
             out.extend(s.token for s in self._samples_of_scene[sc.token] if take_all or s.token in wanted)
         return out
 
-    def sample_annotations(self, sample_token: str) -> list[dict[str, Any]]:
-        """The sample's ``sample_annotation`` records (dicts), in table order (as the devkit's ``anns``)."""
-        self._record("sample", sample_token)
+    def annotation_records(self, sample_token: str) -> list[Any]:
+        """The sample's ``sample_annotation`` records (read-only Structs), in table order; the reader's own list."""
+        self.record("sample", sample_token)
         self._table_index("sample_annotation")
-        return [_asdict(a) for a in self._anns_of[sample_token]]
+        return self._anns_of[sample_token]
 
-    def sample_data(self, sample_token: str, channel: str) -> dict[str, Any]:
-        """The keyframe ``sample_data`` record (dict) of ``channel`` in the sample.
+    def sample_annotations(self, sample_token: str) -> list[dict[str, Any]]:
+        """:meth:`annotation_records` as dicts (as the devkit's ``anns``)."""
+        return [_asdict(a) for a in self.annotation_records(sample_token)]
+
+    def keyframe(self, sample_token: str, channel: str) -> Any:
+        """The keyframe ``sample_data`` record (a read-only Struct) of ``channel`` in the sample.
 
         Raises
         ------
         DatasetError
             No such sample, or it has no keyframe for the channel.
         """
-        return _asdict(self._keyframe(sample_token, channel))
+        self.record("sample", sample_token)
+        sd = self._sample_data_of[sample_token].get(channel)
+        if sd is None:
+            raise DatasetError(f"{self.table_path('sample_data')}: sample {sample_token!r} has no keyframe for "
+                               f"channel {channel!r} (it has {sorted(self._sample_data_of[sample_token])})")
+        return sd
 
-    def keyframe_records(self, sample_token: str) -> dict[str, Any]:
-        """The sample's keyframe ``sample_data`` records by channel, without copies.
+    def sample_data(self, sample_token: str, channel: str) -> dict[str, Any]:
+        """:meth:`keyframe` as a dict."""
+        return _asdict(self.keyframe(sample_token, channel))
 
-        The records are the reader's ``msgspec.Struct`` objects (see :meth:`records`); the
-        returned dict is the reader's own index: do not modify it or its records.
-        """
-        self._record("sample", sample_token)
-        return self._sample_data_of[sample_token]
+    def keyframe_records(self, sample_token: str) -> Mapping[str, Any]:
+        """The sample's keyframe ``sample_data`` records by channel (read-only), without copies."""
+        self.record("sample", sample_token)
+        return MappingProxyType(self._sample_data_of[sample_token])
 
     def sample_channels(self, sample_token: str) -> list[str]:
         """Channels (all modalities) with a keyframe in the sample."""
-        self._record("sample", sample_token)
+        self.record("sample", sample_token)
         return list(self._sample_data_of[sample_token])
-
-    def _keyframe(self, sample_token: str, channel: str) -> Any:
-        self._record("sample", sample_token)
-        sd = self._sample_data_of[sample_token].get(channel)
-        if sd is None:
-            raise DatasetError(f"{self._path('sample_data')}: sample {sample_token!r} has no keyframe for channel "
-                               f"{channel!r} (it has {sorted(self._sample_data_of[sample_token])})")
-        return sd
 
     def sensor_records(self, sample_token: str, channel: str) -> tuple[dict, dict, dict]:
         """``(sample_data, calibrated_sensor, ego_pose)`` records (dicts) of the channel's keyframe."""
-        sd = self._keyframe(sample_token, channel)
+        sd = self.keyframe(sample_token, channel)
         return (_asdict(sd), _asdict(self._index["calibrated_sensor"][sd.calibrated_sensor_token]),
                 _asdict(self._index["ego_pose"][sd.ego_pose_token]))
 
@@ -441,36 +478,38 @@ class NuScenesTables:
         The centred difference between the previous and next annotation of the instance (one
         side when only one exists), NaN when the instance has a single annotation or when the
         time difference exceeds ``max_time_diff`` seconds (doubled for a centred difference).
-        Links to annotations absent from the table count as absent.
+        Links to annotations absent from the table count as absent
+        (:func:`depthlabels.data.gt_rules.box_velocities`).
         """
-        return np.array(self._velocity(self._record("sample_annotation", ann_token), max_time_diff))
+        return self.box_velocities([ann_token], max_time_diff)[0]
 
     def box_velocities(self, ann_tokens: Iterable[str], max_time_diff: float = 1.5) -> np.ndarray:
         """:meth:`box_velocity` of many annotations: (N, 3) float64 m/s, global frame."""
-        rows = [self._velocity(self._record("sample_annotation", t), max_time_diff) for t in ann_tokens]
-        return np.array(rows, dtype=np.float64).reshape(-1, 3)
+        return self.annotation_velocities([self.record("sample_annotation", t) for t in ann_tokens], max_time_diff)
 
-    def _velocity(self, current: Any, max_time_diff: float) -> tuple[float, float, float]:
-        # Python floats give the same IEEE results as the devkit's numpy float64 arithmetic.
-        anns = self._table_index("sample_annotation")
-        has_prev = current.prev != "" and current.prev in anns
-        has_next = current.next != "" and current.next in anns
-        if not has_prev and not has_next:
-            return (math.nan, math.nan, math.nan)
-        first = anns[current.prev] if has_prev else current
-        last = anns[current.next] if has_next else current
+    def annotation_velocities(self, anns: Sequence[Any], max_time_diff: float = 1.5) -> np.ndarray:
+        """:meth:`box_velocity` of annotation records (from :meth:`annotation_records`): (N, 3) float64 m/s."""
+        index = self._table_index("sample_annotation")
+        rows = list(anns)
+        n = len(rows)
+        links = {"prev": [-1] * n, "next": [-1] * n}
+        for i in range(n):
+            for field, row_of in links.items():
+                token = getattr(rows[i], field)
+                if token != "" and token in index:
+                    row_of[i] = len(rows)
+                    rows.append(index[token])
+        pad = [-1] * (len(rows) - n)
         samples = self._index["sample"]
-        time_last = 1e-6 * samples[last.sample_token].timestamp
-        time_first = 1e-6 * samples[first.sample_token].timestamp
-        time_diff = time_last - time_first
-        if has_next and has_prev:
-            max_time_diff *= 2
-        if time_diff > max_time_diff or math.isnan(time_diff):
-            return (math.nan, math.nan, math.nan)
-        diff = [a - b for a, b in zip(last.translation, first.translation)]
-        if time_diff == 0.0:  # numpy: x / 0 -> ±inf, 0 / 0 -> nan
-            return tuple(math.nan if d == 0.0 or d != d else math.copysign(math.inf, d) for d in diff)
-        return tuple(d / time_diff for d in diff)
+        path = self.table_path("sample_annotation")
+        for r in rows:
+            if len(r.translation) != 3:
+                raise record_error(path, r.token, "translation", f"expected 3 numbers, got {r.translation!r}")
+        velocity = box_velocities(
+            np.array(links["prev"] + pad, dtype=np.int64), np.array(links["next"] + pad, dtype=np.int64),
+            np.array([samples[r.sample_token].timestamp for r in rows]),
+            np.array([r.translation for r in rows], dtype=np.float64).reshape(-1, 3), max_time_diff)
+        return velocity[:n]
 
 
 _TOKEN = attrgetter("token")

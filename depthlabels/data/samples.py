@@ -17,8 +17,9 @@ import numpy as np
 
 from ..errors import DatasetError
 from .categories import CATEGORY_TO_DETECTION, DETECTION_CLASSES
+from .gt_rules import keep_boxes, velocity_to_lidar
 from .info import CameraInfo, GTBoxes, LidarInfo, SampleInfo
-from .nuscenes import NuScenesTables, _asdict
+from .nuscenes import NuScenesTables
 
 __all__ = ["load_sample", "iter_samples"]
 
@@ -67,24 +68,25 @@ def load_sample(
         Unknown sample, a requested camera without keyframe, a sample without a keyframe of the
         reference LiDAR, or an annotation with a non-finite box or several attributes.
     """
-    sample = tables._record("sample", token)
-    scene = tables._index["scene"][sample.scene_token]
-    lidar_sd = tables._keyframe(token, tables.lidar_channel)
-    lidar_calib = _asdict(tables._index["calibrated_sensor"][lidar_sd.calibrated_sensor_token])
-    lidar_pose = _asdict(tables._index["ego_pose"][lidar_sd.ego_pose_token])
+    sample = tables.record("sample", token)
+    scene = tables.record("scene", sample.scene_token)
+    lidar_sd = tables.keyframe(token, tables.lidar_channel)
+    lidar_calib = tables.get("calibrated_sensor", lidar_sd.calibrated_sensor_token)
+    lidar_pose = tables.get("ego_pose", lidar_sd.ego_pose_token)
 
     from ..geometry import camera_matrices_from_records, transform_matrix
 
     if cameras is None:
-        have = tables._sample_data_of[token]
+        have = tables.keyframe_records(token)
         cameras = [c for c in tables.channels() if c in have]
     cams = []
     for channel in cameras:
-        sd = tables._keyframe(token, channel)
+        sd = tables.keyframe(token, channel)
         if sd.sensor_modality != "camera":
-            raise DatasetError(f"{tables._path('sensor')}: channel {channel!r} is a {sd.sensor_modality}, not a camera")
-        calib = _asdict(tables._index["calibrated_sensor"][sd.calibrated_sensor_token])
-        pose = _asdict(tables._index["ego_pose"][sd.ego_pose_token])
+            raise DatasetError(f"{tables.table_path('sensor')}: channel {channel!r} is a {sd.sensor_modality}, "
+                               "not a camera")
+        calib = tables.get("calibrated_sensor", sd.calibrated_sensor_token)
+        pose = tables.get("ego_pose", sd.ego_pose_token)
         lidar2cam, lidar2img = camera_matrices_from_records(lidar_calib, lidar_pose, calib, pose)
         cams.append(CameraInfo(
             channel=channel,
@@ -122,40 +124,27 @@ def load_sample(
 def _ground_truth(tables, token, lidar_calib, lidar_pose, lidar2ego, ego2global, classes, min_points) -> GTBoxes:
     from ..boxes import boxes_from_annotations
 
-    anns = tables._anns_of[token]
-    instances = tables._index["instance"]
-    categories = tables._index["category"]
-    attributes = tables._index["attribute"]
-    path = tables._path("sample_annotation")
+    anns = tables.annotation_records(token)
+    path = tables.table_path("sample_annotation")
     category, attribute = [], []
     for ann in anns:
         _check_annotation(path, ann)
-        category.append(categories[instances[ann.instance_token].category_token].name)
+        category.append(tables.record("category", tables.record("instance", ann.instance_token).category_token).name)
         if len(ann.attribute_tokens) > 1:
             raise DatasetError(f"{path}: record {ann.token!r}: field 'attribute_tokens': "
                                f"{len(ann.attribute_tokens)} attributes, at most one is allowed")
-        attribute.append(attributes[ann.attribute_tokens[0]].name if ann.attribute_tokens else "")
+        attribute.append(tables.record("attribute", ann.attribute_tokens[0]).name if ann.attribute_tokens else "")
     detection = [CATEGORY_TO_DETECTION.get(c, "") for c in category]
-    keep = np.ones(len(anns), dtype=bool)
-    if classes is not None:
-        wanted = set(classes)
-        keep &= np.array([d in wanted for d in detection], dtype=bool)
-    if min_points is not None:
-        points = np.array([a.num_lidar_pts + a.num_radar_pts for a in anns], dtype=np.int64)
-        keep &= points >= min_points
-    idx = np.flatnonzero(keep)
+    points = np.array([a.num_lidar_pts + a.num_radar_pts for a in anns], dtype=np.int64)
+    idx = np.flatnonzero(keep_boxes(detection, points, None, classes, min_points))
     anns = [anns[i] for i in idx]
     n = len(anns)
     translation = np.array([a.translation for a in anns], dtype=np.float64).reshape(n, 3)
     size = np.array([a.size for a in anns], dtype=np.float64).reshape(n, 3)
     rotation = np.array([a.rotation for a in anns], dtype=np.float64).reshape(n, 4)
     boxes = boxes_from_annotations(translation, size, rotation, lidar_calib, lidar_pose)
-    velocity_global = np.array([tables._velocity(a, 1.5) for a in anns], dtype=np.float64).reshape(n, 3)
-    # mmdet3d: [vx, vy, 0] @ inv(e2g_r).T @ inv(l2e_r).T, i.e. R_l2e^T R_e2g^T v
-    v = velocity_global.copy()
-    v[:, 2] = 0.0
-    with np.errstate(invalid="ignore"):
-        velocity = (v @ ego2global[:3, :3] @ lidar2ego[:3, :3])[:, :2]
+    velocity_global = tables.annotation_velocities(anns)
+    velocity = velocity_to_lidar(velocity_global, lidar2ego, ego2global)
     return GTBoxes.build(
         boxes,
         category=[category[i] for i in idx],

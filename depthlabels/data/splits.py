@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import functools
 import json
+import logging
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import Callable, Collection, Sequence
 
 from ..errors import ConfigError, DatasetError
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .nuscenes import NuScenesTables
+log = logging.getLogger(__name__)
 
 __all__ = [
     "OFFICIAL_SPLITS",
@@ -129,45 +129,80 @@ def read_split_file(path: str | Path) -> list[tuple[int, str]]:
     return out
 
 
-def resolve_split(tables: "NuScenesTables", split: str | Path | Sequence[str]) -> tuple[set[str], set[str]]:
-    """``(scene names, sample tokens)`` a split selects in ``tables``.
+def resolve_split(
+    split: str | Path | Sequence[str],
+    scene_names: Collection[str],
+    sample_tokens: Collection[str],
+    *,
+    version: str,
+    dataroot: str | Path | None = None,
+    strict: bool = False,
+    warn: Callable[[str], None] | None = None,
+) -> tuple[set[str], set[str]]:
+    """``(scene names, sample tokens)`` a split selects among the given scenes and samples.
 
-    ``split`` is a split name (see :func:`split_scenes`), a path to a split file, or a sequence
-    of scene names / sample tokens.
+    Parameters
+    ----------
+    split : str, Path or sequence of str
+        A split name (see :func:`split_scenes`), a path to a split file, or a sequence of scene
+        names / sample tokens.
+    scene_names, sample_tokens : collection of str
+        The scenes and samples present (e.g. ``tables.scene_names()`` and the sample tokens).
+    version : str
+        Table version (which official splits are valid).
+    dataroot : str or Path, optional
+        Where ``VERSION/splits.json`` (the dataroot's own lists) is looked for; also named in messages.
+    strict : bool
+        Entries absent from the given scenes / samples are an error instead of a warning.
+    warn : callable, optional
+        Receives the one-line warning about absent entries; default: this module's logger.
 
     Raises
     ------
     ConfigError
         Unknown split name / not a split of the version.
     DatasetError
-        A scene of the split is not in the tables, or a split-file line is neither a scene name
-        nor a sample token of the tables (names file and line).
+        Entries of the split absent from the scenes and samples given, when ``strict`` or when
+        none is present (names the split, the count and the first entries).
     """
-    known_scenes = set(tables.scene_names())
+    where_tables = str(Path(dataroot) / version) if dataroot is not None else f"version {version}"
+    known_scenes = scene_names if isinstance(scene_names, (set, frozenset)) else set(scene_names)
     if isinstance(split, str) and not _is_file(split):
-        scenes = split_scenes(split, tables.version, tables.dataroot)
-        missing = [s for s in scenes if s not in known_scenes]
-        if missing:
-            raise DatasetError(f"{tables.table_root}: split {split!r} names {len(missing)} scene(s) absent from "
-                               f"scene.json, e.g. {missing[:3]}")
-        return set(scenes), set()
+        scenes = split_scenes(split, version, dataroot)
+        present = {s for s in scenes if s in known_scenes}
+        absent = [s for s in scenes if s not in known_scenes]
+        _report_absent(f"{where_tables}: split {split!r}", "scenes absent from scene.json", absent, len(scenes),
+                       strict, warn)
+        return present, set()
     if isinstance(split, (str, Path)):
         where = str(split)
         entries = read_split_file(split)
     else:
         where = "split list"
         entries = list(enumerate(map(str, split), start=1))
-    scenes, samples = set(), set()
-    sample_index = tables._index["sample"]
+    scenes, samples, absent = set(), set(), []
     for number, entry in entries:
         if entry in known_scenes:
             scenes.add(entry)
-        elif entry in sample_index:
+        elif entry in sample_tokens:
             samples.add(entry)
         else:
-            raise DatasetError(f"{where}: line {number}: {entry!r} is neither a scene name nor a sample token "
-                               f"of {tables.table_root}")
+            absent.append(f"line {number}: {entry!r}" if isinstance(split, (str, Path)) else repr(entry))
+    _report_absent(where, f"entries that are neither a scene name nor a sample token of {where_tables}", absent,
+                   len(entries), strict, warn)
     return scenes, samples
+
+
+def _report_absent(what: str, kind: str, absent: list[str], total: int, strict: bool,
+                   warn: Callable[[str], None] | None) -> None:
+    """Absent split entries: an error when strict or when nothing is left, else one warning line."""
+    if not absent:
+        return
+    message = f"{what}: {len(absent)} of {total} {kind}, e.g. {', '.join(absent[:3])}"
+    if strict or len(absent) == total:
+        suffix = " (strict)" if strict and len(absent) < total else " (none of its entries is present)"
+        raise DatasetError(message + suffix)
+    (warn or log.warning)(message + f"; the {total - len(absent)} present are used")
 
 
 def _is_file(text: str) -> bool:

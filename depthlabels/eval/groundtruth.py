@@ -35,6 +35,7 @@ import msgspec
 import numpy as np
 
 from ..data._tables import TABLE_NAMES, decode_chunks, record_error
+from ..data.gt_rules import box_velocities
 from ..errors import DatasetError
 from .config import ATTRIBUTE_NAMES, BIKE_RACK_CATEGORY, CATEGORY_TO_DETECTION, DETECTION_NAMES
 from .data import EvalBoxes, GroundTruth, gc_paused
@@ -58,31 +59,6 @@ def _rigid(records: list[Any]) -> tuple[np.ndarray, np.ndarray]:
     q = np.array([r.rotation for r in records], dtype=np.float64).reshape(-1, 4)
     t = np.array([r.translation for r in records], dtype=np.float64).reshape(-1, 3)
     return quaternion_to_rotation(q), t
-
-
-def _velocities(prev: np.ndarray, nxt: np.ndarray, stamp: np.ndarray, translation: np.ndarray,
-                max_time_diff: float = 1.5) -> np.ndarray:
-    """The devkit's ``box_velocity`` (xy) of every annotation at once, (N, 2) m/s.
-
-    ``prev`` / ``nxt`` (N,) int64 are the rows of the previous / next annotation (-1: none, or
-    absent from the table, as the reader's ``box_velocity``), ``stamp`` (N,) int64 the sample
-    timestamps (microseconds), ``translation`` (N, 3) the global centres. Centred difference of
-    the previous and next annotation (one side when only one exists, NaN when neither or when
-    the time difference exceeds ``max_time_diff`` s, doubled for a centred difference).
-    """
-    n = prev.size
-    seconds = 1e-6 * stamp  # as the devkit: 1e-6 * int timestamp, in float64
-    has_prev, has_next = prev >= 0, nxt >= 0
-    self_idx = np.arange(n)
-    first = np.where(has_prev, prev, self_idx)
-    last = np.where(has_next, nxt, self_idx)
-    time_diff = seconds[last] - seconds[first]
-    limit = np.where(has_prev & has_next, max_time_diff * 2, max_time_diff)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        vel = (translation[last, :2] - translation[first, :2]) / time_diff[:, None]
-    bad = ~(has_prev | has_next) | (time_diff > limit) | np.isnan(time_diff)
-    vel[bad] = np.nan
-    return vel
 
 
 class _Annotation(msgspec.Struct, gc=False):
@@ -292,7 +268,7 @@ def _gt_from_tables(tables, split, cameras: bool) -> GroundTruth:
         i = rows[many[0]]
         raise DatasetError(f"{ann_path}: record {ann_tokens[i]!r}: field 'attribute_tokens': "
                            f"{cols['n_attributes'][i]} attributes, the evaluation allows at most one")
-    velocity = (_velocities(cols["prev"], cols["next"], sample_stamp[cols["sample"]], translation)[rows]
+    velocity = (box_velocities(cols["prev"], cols["next"], sample_stamp[cols["sample"]], translation)[rows, :2]
                 if translation.size else np.zeros((0, 2)))
     n = rows.size
     boxes = EvalBoxes(

@@ -345,7 +345,13 @@ def test_custom_split_file_of_scenes_and_tokens(tiny, tmp_path):
     assert tiny.sample_tokens(str(path)) == tiny.sample_tokens(path)
     assert tiny.sample_tokens(["sample-1-1", "sample-0-0"]) == ["sample-0-0", "sample-1-1"]
     path.write_text("tiny-scene-0001\nscene-0103\n")
-    with pytest.raises(DatasetError, match=r"split\.txt: line 2: 'scene-0103' is neither"):
+    with pytest.raises(DatasetError, match=r"split\.txt: 1 of 2 entries that are neither .* line 2: 'scene-0103'"):
+        tiny.sample_tokens(path, strict=True)
+    warnings = []
+    assert tiny.sample_tokens(path, warn=warnings.append) == ["sample-1-0", "sample-1-1", "sample-1-2"]
+    assert len(warnings) == 1 and "line 2: 'scene-0103'" in warnings[0] and "the 1 present are used" in warnings[0]
+    path.write_text("scene-0103\n")
+    with pytest.raises(DatasetError, match="none of its entries is present"):
         tiny.sample_tokens(path)
     with pytest.raises(ConfigError, match="unknown split"):
         tiny.sample_tokens(str(tmp_path / "missing.txt"))

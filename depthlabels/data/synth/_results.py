@@ -15,6 +15,7 @@ import numpy as np
 
 from ...errors import ConfigError, DatasetError
 from ...geometry import yaw_from_quaternion
+from ..gt_rules import box_velocities
 from ..categories import CAMERA_ONLY_META, CATEGORY_TO_DETECTION, CLASS_ATTRIBUTES, DETECTION_CLASSES
 from ._constants import CATEGORIES
 from ._geometry import quat_from_yaw
@@ -121,19 +122,11 @@ def annotation_velocities(tables: dict[str, list[dict]], max_time_diff: float = 
     index = {a["token"]: i for i, a in enumerate(anns)}
     sample_time = {s["token"]: s["timestamp"] for s in tables["sample"]}
     n = len(anns)
-    trans = np.array([a["translation"] for a in anns], dtype=np.float64).reshape(n, 3)
-    time = np.array([sample_time[a["sample_token"]] for a in anns], dtype=np.float64) * 1e-6
-    prev = np.array([index[a["prev"]] if a["prev"] else -1 for a in anns], dtype=np.int64)
-    nxt = np.array([index[a["next"]] if a["next"] else -1 for a in anns], dtype=np.int64)
-    self_i = np.arange(n)
-    first = np.where(prev >= 0, prev, self_i)
-    last = np.where(nxt >= 0, nxt, self_i)
-    dt = time[last] - time[first]
-    limit = np.where((prev >= 0) & (nxt >= 0), 2 * max_time_diff, max_time_diff)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vel = (trans[last] - trans[first]) / dt[:, None]
-    vel[(prev < 0) & (nxt < 0)] = np.nan
-    vel[dt > limit] = np.nan
+    vel = box_velocities(
+        np.array([index.get(a["prev"], -1) if a["prev"] else -1 for a in anns], dtype=np.int64),
+        np.array([index.get(a["next"], -1) if a["next"] else -1 for a in anns], dtype=np.int64),
+        np.array([sample_time[a["sample_token"]] for a in anns]),
+        np.array([a["translation"] for a in anns], dtype=np.float64).reshape(n, 3), max_time_diff)
     return {a["token"]: vel[i] for i, a in enumerate(anns)}
 
 
