@@ -74,3 +74,63 @@ preset_option = click.option(
 )
 stride_option = click.option("--stride", type=int, default=None, help="Output stride in pixels (overrides the preset).")
 output_size_option = click.option("--output-size", default=None, metavar="HxW", help="Explicit output size (overrides --stride).")
+
+
+# -- the dataset: --version and --split ------------------------------------------------------------
+def dataset_options(split_default: str):
+    """Decorator: the ``--version`` and ``--split`` options of a command with ``--dataroot``, resolved.
+
+    An omitted ``--version`` becomes the dataroot's one ``v1.0-*`` table folder
+    (:func:`depthlabels.data.nuscenes.detect_version`; none or several: exit 2 naming them). An
+    omitted ``--split`` becomes, for ``split_default="required"`` (commands over a whole dataset:
+    precompute), an error listing the dataset's splits when it has named splits (``--split all``
+    takes every sample), and for ``split_default="validation"`` (eval, gt) the dataset's
+    validation split (``val``, ``mini_val`` for v1.0-mini). Nothing is resolved without a
+    ``--dataroot`` or when ``--gt`` is given. Place it where the two options go in ``--help``.
+    """
+    if split_default not in ("required", "validation"):
+        raise ValueError(f"split_default: expected 'required' or 'validation', got {split_default!r}")
+    split_help = {
+        "required": "Split name (train, val, mini_val, ... or a key of VERSION/splits.json), a file of scene names / "
+                    "sample tokens, or 'all' for every sample; required when the dataset has named splits.",
+        "validation": "Split name (train, val, mini_val, ... or a key of VERSION/splits.json) or a file of scene "
+                      "names / sample tokens [default: the dataset's validation split: val, or mini_val for "
+                      "v1.0-mini].",
+    }[split_default]
+
+    def decorate(func):
+        import functools
+
+        @functools.wraps(func)
+        def wrapper(*args, **kwargs):
+            if kwargs.get("dataroot") is not None and kwargs.get("gt_json") is None:
+                kwargs["version"], kwargs["split"] = _resolve_dataset(kwargs["dataroot"], kwargs["version"],
+                                                                      kwargs["split"], split_default)
+            return func(*args, **kwargs)
+
+        wrapper = click.option("--split", default=None, help=split_help)(wrapper)
+        return click.option(
+            "--version", "version", default=None, metavar="VERSION",
+            help="Table folder under the dataroot (v1.0-trainval, v1.0-mini, ...) [default: the one v1.0-* "
+                 "folder there].",
+        )(wrapper)
+
+    return decorate
+
+
+def _resolve_dataset(dataroot: str, version: str | None, split: str | None, split_default: str) -> tuple[str, str]:
+    from depthlabels.data.nuscenes import check_version, detect_version
+    from depthlabels.data.splits import require_split, validation_split
+
+    try:
+        version = detect_version(dataroot) if version is None else version
+        check_version(dataroot, version)
+    except DepthLabelsError as exc:
+        raise DepthLabelsExit(str(exc)) from None
+    if split is None:
+        try:
+            split = (require_split(None, version, dataroot) if split_default == "required"
+                     else validation_split(version, dataroot))
+        except DepthLabelsError as exc:
+            raise click.BadParameter(str(exc).removeprefix("split: "), param_hint="--split") from None
+    return version, split

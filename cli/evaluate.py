@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import click
 
-from cli._options import library_errors_exit_2
+from cli._options import dataset_options, library_errors_exit_2
 
 
 @click.command("eval")
 @click.argument("results", type=click.Path(dir_okay=False))
 @click.option("--dataroot", type=click.Path(file_okay=False), default=None,
-              help="nuScenes-format dataroot (DATAROOT/VERSION/*.json); needs --version and --split.")
-@click.option("--version", default="v1.0-trainval", show_default=True, help="Table version under the dataroot.")
-@click.option("--split", default="val", show_default=True,
-              help="Split name (train, val, mini_val, ... or a key of VERSION/splits.json) or a file of scene names.")
+              help="nuScenes-format dataroot (DATAROOT/VERSION/*.json).")
+@dataset_options("validation")
 @click.option("--gt", "gt_json", type=click.Path(dir_okay=False), default=None,
               help="A GT JSON file from `depthlabels gt` (instead of --dataroot).")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")

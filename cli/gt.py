@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import click
 
-from cli._options import library_errors_exit_2
+from cli._options import dataset_options, library_errors_exit_2
 
 
 @click.command("gt")
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False), help="nuScenes-format dataroot.")
-@click.option("--version", default="v1.0-trainval", show_default=True, help="Table version under the dataroot.")
-@click.option("--split", default="val", show_default=True, help="Split name or a file of scene names / sample tokens.")
+@dataset_options("validation")
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="The GT JSON file to write.")
 @click.option("--no-cameras", is_flag=True, help="Do not record the camera centres (used by --ray-analysis).")
 @library_errors_exit_2

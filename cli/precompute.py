@@ -7,7 +7,7 @@ import sys
 import click
 
 from cli._options import (config_from_options, library_errors_exit_2, output_size_option, parse_hw, preset_option,
-                          stride_option)
+                          stride_option, dataset_options)
 
 
 def format_bytes(n: float) -> str:
@@ -22,9 +22,7 @@ def format_bytes(n: float) -> str:
 @click.command("precompute")
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False, exists=True),
               help="nuScenes-format dataroot (tables under DATAROOT/VERSION).")
-@click.option("--version", "version", default="v1.0-trainval", show_default=True, help="Table folder name.")
-@click.option("--split", default=None,
-              help="Split name (train, val, mini_val, ...), a split file, or omit for every sample.")
+@dataset_options("required")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=True, file_okay=False),
               help="Store directory (STORE.zarr).")
 @preset_option

@@ -25,6 +25,7 @@ import gc
 import itertools
 import logging
 import math
+import re
 from operator import attrgetter
 from pathlib import Path
 from types import MappingProxyType
@@ -34,6 +35,7 @@ import numpy as np
 
 from ..errors import DatasetError
 from .gt_rules import box_velocities
+from .splits import ALL_SAMPLES, resolve_split
 from ._tables import (
     TABLE_NAMES,
     KeyFrameFlag,
@@ -44,10 +46,9 @@ from ._tables import (
     record_error,
 )
 
-__all__ = ["NuScenesTables", "CAMERA_ORDER", "CORE_TABLES", "TABLE_NAMES", "ALL_SAMPLES", "record_error"]
+__all__ = ["NuScenesTables", "detect_version", "check_version", "table_folders", "CAMERA_ORDER", "CORE_TABLES", "TABLE_NAMES", "record_error"]
 
-#: The split name that selects every sample (``--split all``).
-ALL_SAMPLES = "all"
+
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +78,64 @@ CORE_TABLES = ("sensor", "calibrated_sensor", "sample_data", "ego_pose", "sample
 _LOADED_WITH = {"sample_annotation": ("instance", "attribute", "visibility"), "instance": ("category",)}
 
 
+#: A table folder is named like ``v1.0-trainval``, ``v1.0-mini`` (nuScenes), ``v1.01-train`` (Lyft).
+VERSION_NAME = re.compile(r"v\d+(\.\d+)*-\S+")
+
+
+def table_folders(dataroot: str | Path) -> list[str]:
+    """Names of the table folders (``v1.0-*``-style directories, :data:`VERSION_NAME`) of a dataroot, sorted.
+
+    Raises
+    ------
+    DatasetError
+        The dataroot does not exist, is not a directory or cannot be listed.
+    """
+    root = Path(dataroot)
+    try:
+        return sorted(p.name for p in root.iterdir() if VERSION_NAME.fullmatch(p.name) and p.is_dir())
+    except FileNotFoundError:
+        raise DatasetError(f"{root}: dataroot not found") from None
+    except NotADirectoryError:
+        raise DatasetError(f"{root}: dataroot is not a directory") from None
+    except OSError as exc:
+        raise DatasetError(f"{root}: cannot list the dataroot: {exc.strerror or exc}") from None
+
+
+def detect_version(dataroot: str | Path) -> str:
+    """The version of a dataroot: the name of its one ``v1.0-*`` table folder.
+
+    Raises
+    ------
+    DatasetError
+        No such folder, or several (the message lists what the dataroot holds).
+    """
+    folders = table_folders(dataroot)
+    if len(folders) == 1:
+        return folders[0]
+    if folders:
+        raise DatasetError(f"{dataroot}: {len(folders)} table folders ({', '.join(folders)}); choose one as the version")
+    raise DatasetError(f"{dataroot}: no table folder v1.0-* (it holds {_listing(Path(dataroot))})")
+
+
+def check_version(dataroot: str | Path, version: str) -> Path:
+    """``DATAROOT/VERSION``, the table folder; DatasetError naming the table folders there when it is missing."""
+    table_root = Path(dataroot) / version
+    if not table_root.is_dir():
+        present = table_folders(dataroot)
+        raise DatasetError(f"{table_root}: no table folder for version {version!r} under dataroot {dataroot} "
+                           f"(table folders there: {', '.join(present) if present else 'none'})")
+    return table_root
+
+
+def _listing(root: Path, limit: int = 8) -> str:
+    """What a folder holds, for a message: ``'a/', 'b.json'`` (at most ``limit``), or ``nothing``."""
+    names = sorted(p.name + ("/" if p.is_dir() else "") for p in root.iterdir())
+    if not names:
+        return "nothing"
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
+
+
 class NuScenesTables:
     """The 13 tables of a nuScenes-format dataroot, indexed by token.
 
@@ -84,8 +143,9 @@ class NuScenesTables:
     ----------
     dataroot : str or Path
         Folder holding ``VERSION/`` (the tables) and the sensor files (``samples/``, ...).
-    version : str
-        Table folder name, e.g. ``"v1.0-trainval"``, ``"v1.0-mini"``.
+    version : str or None
+        Table folder name, e.g. ``"v1.0-trainval"``, ``"v1.0-mini"``; None: the dataroot's
+        one ``v1.0-*`` folder (:func:`detect_version`).
     keyframes_only : bool
         Keep only keyframe ``sample_data`` records (and the ego poses they use). The readers
         need no sweeps; this halves load time and memory on trainval.
@@ -116,20 +176,16 @@ class NuScenesTables:
     def __init__(
         self,
         dataroot: str | Path,
-        version: str = "v1.0-trainval",
+        version: str | None = None,
         *,
         keyframes_only: bool = True,
         lidar_channel: str | None = None,
         tables: Collection[str] | None = None,
     ) -> None:
         self.dataroot = Path(dataroot)
-        self.version = str(version)
-        self.table_root = self.dataroot / self.version
+        self.version = detect_version(self.dataroot) if version is None else str(version)
+        self.table_root = check_version(self.dataroot, self.version)
         self.keyframes_only = bool(keyframes_only)
-        if not self.table_root.is_dir():
-            raise DatasetError(
-                f"{self.table_root}: no table folder for version {self.version!r} under dataroot {self.dataroot}"
-            )
         if tables is None:
             self._wanted = frozenset(TABLE_NAMES)
         else:
@@ -416,7 +472,6 @@ class NuScenesTables:
         """
         if split is None or (isinstance(split, str) and split == ALL_SAMPLES):
             return [s.token for sc in self._scene_order for s in self._samples_of_scene[sc.token]]
-        from .splits import resolve_split
 
         scene_names, sample_tokens = resolve_split(split, self.scene_names(), self._index["sample"].keys(),
                                                    version=self.version, dataroot=self.dataroot, strict=strict, warn=warn)

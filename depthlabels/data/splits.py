@@ -36,7 +36,14 @@ __all__ = [
     "dataroot_splits",
     "read_split_file",
     "resolve_split",
+    "named_splits",
+    "require_split",
+    "validation_split",
+    "ALL_SAMPLES",
 ]
+
+#: The split name that selects every sample (``--split all``).
+ALL_SAMPLES = "all"
 
 OFFICIAL_SPLITS = ("train", "val", "test", "mini_train", "mini_val")
 #: version suffix (the part after the last '-') -> the official splits valid for it
@@ -87,6 +94,58 @@ def split_scenes(split: str, version: str, dataroot: str | Path | None = None) -
             f"version {version!r} has no official splits; use VERSION/splits.json or a file of scene names")
         raise ConfigError(f"split: {split!r} is not a split of version {version!r} ({hint})")
     return list(official_splits()[split])
+
+
+def named_splits(version: str, dataroot: str | Path | None = None) -> list[str]:
+    """The split names valid for a dataset: the official ones of its version, then its ``splits.json`` keys."""
+    names = list(VERSION_SPLITS.get(_version_kind(version), ()))
+    custom = dataroot_splits(Path(dataroot) / version) if dataroot is not None else None
+    names += [name for name in (custom or {}) if name not in names]
+    return names
+
+
+def require_split(split: str | Path | Sequence[str] | None, version: str,
+                  dataroot: str | Path | None = None) -> str | Path | Sequence[str]:
+    """``split``, or an error when it is None and the dataset has named splits.
+
+    A whole-dataset run over a dataset with train and val splits mixes them; asking for
+    :data:`ALL_SAMPLES` (``"all"``) says so explicitly. Without named splits, None becomes
+    ``"all"``.
+
+    Raises
+    ------
+    ConfigError
+        ``split`` is None and the dataset has named splits (the message lists them).
+    """
+    if split is not None:
+        return split
+    names = named_splits(version, dataroot)
+    if names:
+        where = f"{Path(dataroot) / version}" if dataroot is not None else f"version {version}"
+        raise ConfigError(f"split: {where} has the splits {', '.join(names)}; choose one, or {ALL_SAMPLES!r} for "
+                          "every sample (mixing them)")
+    return ALL_SAMPLES
+
+
+def validation_split(version: str, dataroot: str | Path | None = None) -> str:
+    """The split an evaluation uses by default: ``val`` of ``splits.json``, else the version's official one.
+
+    ``mini_val`` for ``*-mini``, ``val`` for ``*-trainval``.
+
+    Raises
+    ------
+    ConfigError
+        The dataset has no validation split (the message lists the splits it has).
+    """
+    custom = dataroot_splits(Path(dataroot) / version) if dataroot is not None else None
+    if custom is not None and "val" in custom:
+        return "val"
+    official = {"mini": "mini_val", "trainval": "val"}.get(_version_kind(version))
+    if official is not None:
+        return official
+    names = named_splits(version, dataroot)
+    raise ConfigError(f"split: version {version!r} has no validation split (its splits: "
+                      f"{', '.join(names) if names else 'none'}); give a split")
 
 
 def dataroot_splits(table_root: str | Path) -> dict[str, list[str]] | None:

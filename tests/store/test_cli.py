@@ -25,7 +25,7 @@ def invoke(*args: str):
 
 
 def precompute_args(root: Path, out: Path, *extra: str) -> list[str]:
-    return ["precompute", "--dataroot", str(root), "--version", VERSION, "--out", str(out),
+    return ["precompute", "--dataroot", str(root), "--version", VERSION, "--split", "all", "--out", str(out),
             "--stride", "8", "--image-size", "90x176", *extra]
 
 
@@ -88,7 +88,7 @@ def test_precompute_bad_options_exit_2(synth_root, tmp_path, extra, message):
 
 
 def test_precompute_bad_sizes_and_dataroot_exit_2(synth_root, tmp_path):
-    bad = invoke("precompute", "--dataroot", synth_root, "--version", VERSION, "--out", tmp_path / "x.zarr",
+    bad = invoke("precompute", "--dataroot", synth_root, "--version", VERSION, "--split", "all", "--out", tmp_path / "x.zarr",
                  "--image-size", "0x176")
     assert bad.exit_code == 2 and "--image-size" in bad.output
     missing = invoke("precompute", "--dataroot", tmp_path / "nowhere", "--out", tmp_path / "x.zarr")
