@@ -25,7 +25,7 @@ _LAZY = {
     "official_splits": "splits",
     "OFFICIAL_SPLITS": "splits",
     "load_info_pkl": "mmdet3d",
-    "unpickle_info": "mmdet3d",
+    "unpickle_info": "info_pickle",
 }
 
 __all__ = sorted(_LAZY)

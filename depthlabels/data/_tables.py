@@ -17,19 +17,24 @@ Errors (missing file, malformed JSON, a field of the wrong type or missing) beco
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 from operator import attrgetter
 from pathlib import Path
-from typing import Any, Callable, Iterator, Union
+from typing import Annotated, Any, BinaryIO, Callable, Iterator, Union
 
 import msgspec
 
 from ..errors import DatasetError
+from ._files import MAX_TABLE_BYTES, open_regular, read_regular
 
 __all__ = ["TABLE_NAMES", "SCHEMAS", "decode_table", "decode_table_filtered", "decode_chunks", "record_error"]
 
-Number = Union[int, float]
+#: Integers are int64 (the arrays they go into): a larger literal is a DatasetError, not an
+#: OverflowError later.
+Int64 = Annotated[int, msgspec.Meta(ge=-(2**63), le=2**63 - 1)]
+Number = Union[Int64, float]
 
 
 class _Record(msgspec.Struct, gc=False, kw_only=True):
@@ -91,8 +96,8 @@ class SampleAnnotation(_Record, gc=False, kw_only=True):
     attribute_tokens: tuple[str, ...] = ()
     prev: str = ""
     next: str = ""
-    num_lidar_pts: int = 0
-    num_radar_pts: int = 0
+    num_lidar_pts: Int64 = 0
+    num_radar_pts: Int64 = 0
 
 
 class SampleData(_Record, gc=False, kw_only=True):
@@ -103,8 +108,8 @@ class SampleData(_Record, gc=False, kw_only=True):
     filename: str
     is_key_frame: bool
     fileformat: str = ""
-    width: Union[int, None] = None
-    height: Union[int, None] = None
+    width: Union[Int64, None] = None
+    height: Union[Int64, None] = None
     prev: str = ""
     next: str = ""
     # filled from calibrated_sensor -> sensor after loading (the devkit's "decoration")
@@ -115,7 +120,7 @@ class SampleData(_Record, gc=False, kw_only=True):
 class Scene(_Record, gc=False, kw_only=True):
     name: str
     log_token: str
-    nbr_samples: int = 0
+    nbr_samples: Int64 = 0
     first_sample_token: str = ""
     last_sample_token: str = ""
     description: str = ""
@@ -157,6 +162,16 @@ def record_error(path: Path, token: str, field: str, what: str) -> DatasetError:
     return DatasetError(f"{path}: record {token!r}: field {field!r}: {what}")
 
 
+@contextlib.contextmanager
+def _nesting_guard(path: Path, name: str) -> Iterator[None]:
+    """A RecursionError of the decoders (values nested thousands deep) as one DatasetError."""
+    try:
+        yield
+    except RecursionError:
+        raise DatasetError(f"{path}: table {name!r}: values nested too deeply to decode (a table nests at most 3 "
+                           "levels)") from None
+
+
 def decode_table(path: Path, name: str) -> list[Any]:
     """Decode one table file into a list of its schema's Structs.
 
@@ -173,7 +188,9 @@ def decode_table(path: Path, name: str) -> list[Any]:
         The file is missing or unreadable, is not JSON, or a record lacks a field / has a
         field of the wrong type (the message names file, record token and field).
     """
-    return _decode(path, name, _read(path, name))
+    data = _read(path, name)
+    with _nesting_guard(path, name):
+        return _decode(path, name, data)
 
 
 def _decode(path: Path, name: str, data: bytes) -> list[Any]:
@@ -222,6 +239,12 @@ def decode_table_filtered(path: Path, name: str, probe: type,
     and their ego poses, ~85% of trainval's 2.6M each) are never built. Errors are those of
     :func:`decode_table`.
     """
+    with _nesting_guard(path, name):
+        return _decode_filtered(path, name, probe, keep)
+
+
+def _decode_filtered(path: Path, name: str, probe: type,
+                     keep: Union[Callable[[Any], bool], set, frozenset]) -> list[Any]:
     tokens = keep if isinstance(keep, (set, frozenset)) else None
     if tokens is not None:
         keep = lambda record: record.token in tokens  # noqa: E731
@@ -272,6 +295,11 @@ def decode_chunks(path: Path, name: str, struct: type, chunk: int = 4096) -> Ite
     that one on (and for files with errors), the records are delimited by parsing (``chunk``
     records at a time).
     """
+    with _nesting_guard(path, name):
+        yield from _decode_chunks(path, name, struct, chunk)
+
+
+def _decode_chunks(path: Path, name: str, struct: type, chunk: int) -> Iterator[list[Any]]:
     decoder = msgspec.json.Decoder(list[struct])
     done = 0
     pieces = _pieces(path, name)
@@ -294,12 +322,7 @@ def decode_chunks(path: Path, name: str, struct: type, chunk: int = 4096) -> Ite
 
 def _pieces(path: Path, name: str) -> Iterator[Union[bytes, None]]:
     """The file as JSON lists of whole records (if the cuts are right), or one None: not a list."""
-    try:
-        file = open(path, "rb")
-    except OSError:
-        _read(path, name)  # raises the DatasetError
-        raise
-    with file:
+    with _open(path, name) as file:
         block = file.read(_PIECE_BYTES)
         start = _LIST_START.match(block)
         if start is None:
@@ -363,12 +386,20 @@ def _decoder(name: str) -> msgspec.json.Decoder:
 
 def _read(path: Path, name: str) -> bytes:
     try:
-        return path.read_bytes()
+        return read_regular(path, f"table {name!r}", MAX_TABLE_BYTES)
     except FileNotFoundError:
-        raise DatasetError(
-            f"{path}: table {name!r} not found (a nuScenes dataroot has DATAROOT/VERSION/{name}.json)") from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read table {name!r}: {exc.strerror or exc}") from None
+        raise _not_found(path, name) from None
+
+
+def _open(path: Path, name: str) -> BinaryIO:
+    try:
+        return open_regular(path, f"table {name!r}", MAX_TABLE_BYTES)
+    except FileNotFoundError:
+        raise _not_found(path, name) from None
+
+
+def _not_found(path: Path, name: str) -> DatasetError:
+    return DatasetError(f"{path}: table {name!r} not found (a nuScenes dataroot has DATAROOT/VERSION/{name}.json)")
 
 
 def _validation_error(path: Path, records: Callable[[], Any], message: str) -> DatasetError:

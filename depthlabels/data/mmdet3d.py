@@ -21,17 +21,14 @@ Three layouts are recognised (:func:`load_info_pkl` picks by the pkl's keys):
     (global frame, size ``w, l, h``) with ``category_name`` and a global ``velocity``.
 
 :func:`load_info_pkl` reads a pkl into SampleInfos.
-Unpickling never imports mmdet3d (or anything else): :func:`unpickle_info` resolves only
-numpy's array / scalar / dtype reconstructors and a few builtins, and refuses the rest.
+Unpickling never imports mmdet3d (or anything else) and admits no object arrays:
+:func:`depthlabels.data.info_pickle.unpickle_info`.
 """
 
 from __future__ import annotations
 
-import importlib
-import io
 import math
 import os
-import pickle
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -41,67 +38,12 @@ from ..errors import DatasetError
 from .categories import CATEGORY_TO_DETECTION, DETECTION_CLASSES, MMDET3D_CLASSES
 from .gt_rules import keep_boxes, velocity_to_lidar
 from .info import CameraInfo, GTBoxes, LidarInfo, SampleInfo
+from .info_pickle import unpickle_info
 
-__all__ = ["load_info_pkl", "unpickle_info", "info_format", "MMDET3D_CLASSES"]
+__all__ = ["load_info_pkl", "info_format", "MMDET3D_CLASSES"]
 
 #: nuScenes camera images are all 1600 x 900; v2 pkls of dataset "nuscenes" without sizes use it.
 NUSCENES_IMAGE_SIZE = (900, 1600)
-
-
-# -- restricted unpickling -----------------------------------------------------------------------
-def _numpy_core(name: str) -> str:
-    # pkls written under numpy 1 name numpy.core.*, numpy 2 renamed it numpy._core (the old
-    # name still imports but warns)
-    return name.replace("numpy.core", "numpy._core", 1) if np.lib.NumpyVersion(np.__version__) >= "2.0.0" else name
-
-
-_ALLOWED = {
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
-    ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
-    ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
-    ("numpy", "ndarray"), ("numpy", "dtype"),
-    ("_codecs", "encode"),
-    ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "slice"), ("builtins", "complex"),
-    ("collections", "OrderedDict"),
-}
-
-
-class _NumpyOnlyUnpickler(pickle.Unpickler):
-    def __init__(self, file, path: Path):
-        super().__init__(file)
-        self._path = path
-
-    def find_class(self, module: str, name: str) -> Any:
-        if (module, name) in _ALLOWED:
-            return getattr(importlib.import_module(_numpy_core(module)), name)
-        if module in ("numpy.dtypes", "numpy._core.dtypes", "numpy.core.dtypes") and name.endswith("DType"):
-            return getattr(importlib.import_module("numpy.dtypes"), name)
-        raise DatasetError(f"{self._path}: the pickle references {module}.{name}; only numpy arrays, numpy "
-                           "scalars and plain Python containers are unpickled (nothing else is imported or run)")
-
-
-def unpickle_info(path: str | Path) -> Any:
-    """Unpickle an info file, allowing only numpy arrays / scalars / dtypes and builtins.
-
-    Raises
-    ------
-    DatasetError
-        Missing or unreadable file, a corrupt pickle, or one that references any other class or
-        function (which is then neither imported nor called).
-    """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: info pkl not found") from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read info pkl: {exc.strerror or exc}") from None
-    try:
-        return _NumpyOnlyUnpickler(io.BytesIO(data), path).load()
-    except DatasetError:
-        raise
-    except Exception as exc:  # pickle raises many types for corrupt input
-        raise DatasetError(f"{path}: not a readable pickle ({type(exc).__name__}: {exc})") from None
 
 
 def info_format(obj: Any) -> str:

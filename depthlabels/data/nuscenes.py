@@ -38,6 +38,7 @@ from .gt_rules import box_velocities
 from .splits import ALL_SAMPLES, resolve_split
 from ._tables import (
     TABLE_NAMES,
+    Int64,
     KeyFrameFlag,
     TokenOnly,
     decode_chunks,
@@ -46,7 +47,7 @@ from ._tables import (
     record_error,
 )
 
-__all__ = ["NuScenesTables", "detect_version", "check_version", "table_folders", "CAMERA_ORDER", "CORE_TABLES", "TABLE_NAMES", "record_error"]
+__all__ = ["NuScenesTables", "detect_version", "check_version", "table_folders", "CAMERA_ORDER", "CORE_TABLES", "TABLE_NAMES", "Int64", "record_error"]
 
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Callable, Collection, Sequence
 
 from ..errors import ConfigError, DatasetError
+from ._files import MAX_SPLIT_BYTES, read_regular
 
 log = logging.getLogger(__name__)
 
@@ -157,11 +158,13 @@ def dataroot_splits(table_root: str | Path) -> dict[str, list[str]] | None:
         The file is not JSON or not an object of lists of strings (names file and key).
     """
     path = Path(table_root) / "splits.json"
-    if not path.is_file():
+    try:
+        data = read_regular(path, "split lists", MAX_SPLIT_BYTES)
+    except FileNotFoundError:
         return None
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
+        doc = json.loads(data)
+    except (ValueError, RecursionError) as exc:
         raise DatasetError(f"{path}: cannot read split lists: {exc}") from None
     if not isinstance(doc, dict):
         raise DatasetError(f"{path}: expected an object {{split: [scene names]}}, got {type(doc).__name__}")
@@ -175,10 +178,10 @@ def read_split_file(path: str | Path) -> list[tuple[int, str]]:
     """``(line number, entry)`` of a custom split file (blank lines and ``#`` comments skipped)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = read_regular(path, "split file", MAX_SPLIT_BYTES).decode()
     except FileNotFoundError:
         raise DatasetError(f"{path}: split file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError as exc:
         raise DatasetError(f"{path}: cannot read split file: {exc}") from None
     out = []
     for number, line in enumerate(text.splitlines(), start=1):

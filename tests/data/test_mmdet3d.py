@@ -12,7 +12,8 @@ import pytest
 from pyquaternion import Quaternion
 
 from depthlabels.data import DETECTION_CLASSES
-from depthlabels.data.mmdet3d import MMDET3D_CLASSES, info_format, load_info_pkl, unpickle_info
+from depthlabels.data.info_pickle import unpickle_info
+from depthlabels.data.mmdet3d import MMDET3D_CLASSES, info_format, load_info_pkl
 from depthlabels.errors import DatasetError
 from tests.conftest import require_path
 
