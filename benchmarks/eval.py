@@ -153,7 +153,7 @@ def main() -> None:
     _run([py, "-c", OURS, "tables", str(root), version, split, str(results), str(work / "ours_warm"), ""])
     gt_json = work / "gt.json"
     t = time.perf_counter()
-    subprocess.run([py, "-m", "cli.main", "gt", "--dataroot", str(root), "--version", version, "--split", split,
+    subprocess.run([py, "-m", "depthlabels", "gt", "--dataroot", str(root), "--version", version, "--split", split,
                     "--out", str(gt_json)], check=True, cwd=str(REPO), stdout=subprocess.DEVNULL)
     gt_export_s = time.perf_counter() - t
 

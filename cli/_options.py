@@ -1,10 +1,10 @@
-"""Options shared by several commands, defined once."""
+"""Options shared by several commands, defined once; their choices come from the library."""
 
 from __future__ import annotations
 
 import click
 
-from depthlabels.errors import DepthLabelsError
+from depthlabels.config import PRESETS
 
 
 def parse_hw(value: str | None, what: str) -> tuple[int, int] | None:
@@ -35,42 +35,27 @@ def config_from_options(preset: str, stride: int | None, output_size: str | None
     return DepthConfig.preset(preset, **overrides)
 
 
-def os_error_message(exc: OSError) -> str:
-    """``path: reason`` of a failed file operation (the path first, as the other messages do)."""
-    where = exc.filename if exc.filename is not None else "file operation"
-    return f"{where}: {exc.strerror or exc}"
+def targets_option():
+    """``--targets KINDS``: a comma-separated subset of the library's target kinds, parsed by it.
 
+    A function, not a value like the other options, so that only the commands that make
+    targets import :mod:`depthlabels.targets` (and numba).
+    """
+    from depthlabels.targets import TARGET_KINDS, parse_targets
 
-def library_errors_exit_2(func):
-    """Decorator: a DepthLabelsError, or an OSError on a path the user gave (an output folder that is
-    a file, no permission, a full disk), becomes ``error: ...`` and exit code 2 (for CliRunner too)."""
-    import functools
+    def parse(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, ...]:
+        return parse_targets(value)  # a ConfigError exits 2 with the library's message
 
-    @functools.wraps(func)
-    def wrapper(*args, **kwargs):
-        try:
-            return func(*args, **kwargs)
-        except DepthLabelsError as exc:
-            raise DepthLabelsExit(str(exc)) from None
-        except OSError as exc:
-            raise DepthLabelsExit(os_error_message(exc)) from None
-
-    return wrapper
-
-
-class DepthLabelsExit(click.ClickException):
-    """A library error shown as ``error: ...`` with exit code 2."""
-
-    exit_code = 2
-
-    def show(self, file=None) -> None:  # noqa: D401 - click API
-        click.echo(f"error: {self.format_message()}", err=True, file=file)
+    return click.option(
+        "--targets", "kinds", default="objects", show_default=True, callback=parse,
+        help=f"Comma-separated subset of {','.join(TARGET_KINDS)} (the LiDAR kinds read the point clouds).",
+    )
 
 
 preset_option = click.option(
-    "--preset", default="default", show_default=True,
-    type=click.Choice(["default", "crossdtr", "monodetr"]),
+    "--preset", default="default", show_default=True, type=click.Choice(sorted(PRESETS)),
     help="DepthConfig preset (docs/conventions.md).",
 )
 stride_option = click.option("--stride", type=int, default=None, help="Output stride in pixels (overrides the preset).")
-output_size_option = click.option("--output-size", default=None, metavar="HxW", help="Explicit output size (overrides --stride).")
+output_size_option = click.option("--output-size", default=None, metavar="HxW",
+                                  help="Explicit output size (overrides --stride).")

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import click
 
-from cli._options import library_errors_exit_2
-
 
 @click.command("demo")
 @click.option("--out", "out_dir", default="out/demo", show_default=True, type=click.Path(file_okay=False),
@@ -13,7 +11,6 @@ from cli._options import library_errors_exit_2
 @click.option("--seed", default=0, show_default=True, help="Seed of the synthetic dataset.")
 @click.option("--real-sample", default=None, type=click.Path(file_okay=False),
               help="Also draw a real sample: a folder with an mmdet3d info pkl, its JPEGs and LiDAR file.")
-@library_errors_exit_2
 def demo(out_dir: str, seed: int, real_sample: str | None) -> None:
     """Build object-wise depth targets (default and crossdtr presets) for a small synthetic
     nuScenes dataset (written under OUT/dataroot) and write montages of the depth maps with

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import click
 
-from cli._options import library_errors_exit_2
-
 
 @click.command("eval")
 @click.argument("results", type=click.Path(dir_okay=False))
@@ -27,7 +25,6 @@ from cli._options import library_errors_exit_2
 @click.option("--subset", is_flag=True,
               help="Evaluate only the samples present in the results (default: a missing sample is an error).")
 @click.option("--no-convention-check", is_flag=True, help="Skip the swapped-w/l / yaw-offset / frame check.")
-@library_errors_exit_2
 def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray_analysis, ray_angle,
              distance_bins, subset, no_convention_check):
     """Evaluate RESULTS.json (nuScenes submission format) against --dataroot or --gt.

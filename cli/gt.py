@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import click
 
-from cli._options import library_errors_exit_2
-
 
 @click.command("gt")
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False), help="nuScenes-format dataroot.")
@@ -13,7 +11,6 @@ from cli._options import library_errors_exit_2
 @click.option("--split", default="val", show_default=True, help="Split name or a file of scene names / sample tokens.")
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="The GT JSON file to write.")
 @click.option("--no-cameras", is_flag=True, help="Do not record the camera centres (used by --ray-analysis).")
-@library_errors_exit_2
 def gt(dataroot, version, split, out, no_cameras):
     """Write the evaluation's ground truth of a split (boxes, velocities, num_pts, ego translation,
     bike racks, LiDAR pose, camera centres) so that `depthlabels eval --gt` needs no tables."""

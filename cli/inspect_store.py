@@ -6,19 +6,27 @@ import json
 
 import click
 
-from cli._options import library_errors_exit_2
-from cli.precompute import format_bytes
+from ._format import format_bytes
 
 
 @click.command("inspect")
 @click.argument("store", type=click.Path(file_okay=False))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document instead of text.")
-@library_errors_exit_2
-def inspect_store(store, as_json) -> None:
+@click.option("--tokens", is_flag=True,
+              help="List the samples instead: index, token and done/pending, one sample a line.")
+def inspect_store(store, as_json, tokens) -> None:
     """Print STORE's configuration, completion (done / total), bytes on disk and per sample, and the
-    fraction of foreground cells per camera (over the done samples)."""
-    from depthlabels.store import summarize_store
+    fraction of foreground cells per camera (over the done samples); or, with --tokens, its samples."""
+    from depthlabels.store import open_targets, summarize_store
 
+    if tokens:
+        targets = open_targets(store)
+        samples = [(i, token, bool(done)) for i, (token, done) in enumerate(zip(targets.sample_tokens, targets.done))]
+        if as_json:
+            click.echo(json.dumps([{"index": i, "token": t, "done": d} for i, t, d in samples], indent=2))
+        else:
+            click.echo("\n".join(f"{i}\t{t}\t{'done' if d else 'pending'}" for i, t, d in samples))
+        return
     s = summarize_store(store)
     attrs = s.attrs
     if as_json:

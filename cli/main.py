@@ -1,35 +1,53 @@
-"""Entry point of the ``depthlabels`` console script.
+"""Entry point of the ``depthlabels`` console script and of ``python -m depthlabels``.
 
-Commands live one per module in ``cli/`` and are imported only when invoked (or when
-``--help`` needs their summary), so the CLI starts fast. Library errors
-(:class:`depthlabels.DepthLabelsError`) become one line on stderr and exit code 2.
+Commands live one per module in ``cli/`` (installed as ``depthlabels.cli``) and are imported
+only when invoked (or when ``--help`` needs their summary), so the CLI starts fast. The one
+place where library errors become CLI errors is :meth:`LazyGroup.invoke`: a
+:class:`depthlabels.DepthLabelsError`, or an OSError on a path (an output folder that is a file,
+no permission, a full disk), becomes one line ``error: ...`` on stderr and exit code 2.
 """
 
 from __future__ import annotations
 
 import importlib
-import sys
 
 import click
 
 from depthlabels import __version__
 from depthlabels.errors import DepthLabelsError
 
-# command name -> (module in cli/, attribute, one-line summary)
+# command name -> (module, attribute, one-line summary)
 COMMANDS: dict[str, tuple[str, str, str]] = {
-    "targets": ("cli.targets", "targets", "Make object-wise depth targets for one sample of an info pkl."),
-    "demo": ("cli.demo", "demo", "Build targets for a small synthetic dataset and write PNGs."),
-    "synth": ("cli.synth", "synth", "Write a synthetic nuScenes-format dataroot."),
-    "precompute": ("cli.precompute", "precompute", "Precompute depth targets for a dataset into a zarr store."),
-    "inspect": ("cli.inspect_store", "inspect_store", "Print a store's config, completion, size and fg fraction."),
-    "show": ("cli.show", "show", "Write a montage of one sample's cameras with depth maps and boxes."),
-    "eval": ("cli.evaluate", "evaluate", "nuScenes detection metrics identical to the official devkit."),
-    "gt": ("cli.gt", "gt", "Export filter-ready ground truth to a JSON file for later evals."),
+    "targets": ("depthlabels.cli.targets", "targets", "Make object-wise depth targets for one sample of an info pkl."),
+    "demo": ("depthlabels.cli.demo", "demo", "Build targets for a small synthetic dataset and write PNGs."),
+    "synth": ("depthlabels.cli.synth", "synth", "Write a synthetic nuScenes-format dataroot."),
+    "precompute": ("depthlabels.cli.precompute", "precompute",
+                   "Precompute depth targets for a dataset into a zarr store."),
+    "inspect": ("depthlabels.cli.inspect_store", "inspect_store",
+                "Print a store's config, completion, size and fg fraction."),
+    "show": ("depthlabels.cli.show", "show", "Write a montage of one sample's cameras with depth maps and boxes."),
+    "eval": ("depthlabels.cli.evaluate", "evaluate", "nuScenes detection metrics identical to the official devkit."),
+    "gt": ("depthlabels.cli.gt", "gt", "Export filter-ready ground truth to a JSON file for later evals."),
 }
 
 
+class LibraryError(click.ClickException):
+    """A library or file-system error shown as ``error: ...`` with exit code 2."""
+
+    exit_code = 2
+
+    def show(self, file=None) -> None:
+        click.echo(f"error: {self.format_message()}", err=True, file=file)
+
+
+def os_error_message(exc: OSError) -> str:
+    """``path: reason`` of a failed file operation (the path first, as the library's messages do)."""
+    where = exc.filename if exc.filename is not None else "file operation"
+    return f"{where}: {exc.strerror or exc}"
+
+
 class LazyGroup(click.Group):
-    """A click group whose subcommands are imported on first use."""
+    """A click group whose subcommands are imported on first use and whose library errors exit 2."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(COMMANDS)
@@ -46,6 +64,16 @@ class LazyGroup(click.Group):
         with formatter.section("Commands"):
             formatter.write_dl(rows)
 
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except DepthLabelsError as exc:
+            raise LibraryError(str(exc)) from None
+        except BrokenPipeError:
+            raise  # stdout closed by the reader (``| head``): click's standalone mode exits quietly
+        except OSError as exc:
+            raise LibraryError(os_error_message(exc)) from None
+
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="depthlabels")
@@ -54,28 +82,5 @@ def cli() -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Run the CLI; a DepthLabelsError becomes ``error: ...`` on stderr and exit code 2."""
-    try:
-        cli.main(args=argv, prog_name="depthlabels", standalone_mode=False)
-    except click.exceptions.Exit as exc:
-        sys.exit(exc.exit_code)
-    except click.ClickException as exc:
-        exc.show()
-        sys.exit(exc.exit_code)
-    except click.exceptions.Abort:
-        click.echo("Aborted.", err=True)
-        sys.exit(130)
-    except DepthLabelsError as exc:
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(2)
-    except BrokenPipeError:
-        sys.exit(1)
-    except OSError as exc:
-        from cli._options import os_error_message
-
-        click.echo(f"error: {os_error_message(exc)}", err=True)
-        sys.exit(2)
-
-
-if __name__ == "__main__":
-    main()
+    """Run the CLI on ``argv`` (default: ``sys.argv[1:]``); exits with the command's status."""
+    cli.main(args=argv, prog_name="depthlabels")

@@ -6,17 +6,9 @@ import sys
 
 import click
 
-from cli._options import (config_from_options, library_errors_exit_2, output_size_option, parse_hw, preset_option,
-                          stride_option)
-
-
-def format_bytes(n: float) -> str:
-    """``1234567`` → ``"1.2 MB"`` (decimal units)."""
-    for unit in ("B", "kB", "MB", "GB", "TB"):
-        if abs(n) < 1000 or unit == "TB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000.0
-    return f"{n:.1f} TB"
+from ._format import format_bytes
+from ._options import (config_from_options, output_size_option, parse_hw, preset_option, stride_option,
+                       targets_option)
 
 
 @click.command("precompute")
@@ -32,8 +24,7 @@ def format_bytes(n: float) -> str:
 @output_size_option
 @click.option("--image-size", default=None, metavar="HxW",
               help="Resize + crop each camera frame to this training size first (e.g. 512x1408; docs/formats.md).")
-@click.option("--targets", "kinds", default="objects", show_default=True,
-              help="Comma-separated subset of objects,lidar,object-lidar (lidar kinds read the LiDAR files).")
+@targets_option()
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Local worker processes.")
 @click.option("--dask-scheduler", default=None, metavar="ADDR",
@@ -42,7 +33,6 @@ def format_bytes(n: float) -> str:
               help="Samples per task [default: about 8 tasks per worker, at most 32].")
 @click.option("--overwrite", is_flag=True, help="Replace an existing store made with another configuration.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary line.")
-@library_errors_exit_2
 def precompute(dataroot, version, split, out, preset, stride, output_size, image_size, kinds, workers,
                dask_scheduler, block_size, overwrite, quiet) -> None:
     """Precompute object-wise depth targets for every sample of a split into a zarr store.

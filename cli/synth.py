@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import click
 
-from cli._options import library_errors_exit_2
-
 
 @click.command("synth")
 @click.argument("out", type=click.Path(file_okay=False, writable=True))
@@ -25,7 +23,6 @@ from cli._options import library_errors_exit_2
 @click.option("--lidar", is_flag=True, help="Also write LIDAR_TOP .pcd.bin files.")
 @click.option("--images", is_flag=True, help="Also write 1600x900 camera JPEGs with the boxes drawn.")
 @click.option("--no-results", is_flag=True, help="Do not write OUT/results.json (noisy detections of the val scenes).")
-@library_errors_exit_2
 def synth(out, scenes, samples, seed, version, val_scenes, boxes_per_sample, sweeps, lidar, images, no_results):
     """Write a synthetic nuScenes dataroot OUT that the official devkit loads.
 

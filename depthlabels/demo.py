@@ -106,9 +106,8 @@ def run_demo(out_dir: str | Path, seed: int = 0, real_sample: str | Path | None 
 
     Returns the PNG paths.
     """
-    import cv2
-
     from .config import DepthConfig
+    from .data.images import load_image
     from .data.mmdet3d import load_info_pkl
     from .data.nuscenes import NuScenesTables
     from .data.points import load_points
@@ -131,7 +130,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, real_sample: str | Path | None 
     for label, info in cases:
         image_size = info.cameras[0].image_size
         lidar2img = np.stack([c.lidar2img for c in info.cameras])
-        images = [cv2.imread(c.filename) if c.filename else None for c in info.cameras]
+        images = [load_image(c.filename) if c.filename else None for c in info.cameras]
         points = load_points(info.lidar.filename)
         channels = [c.channel for c in info.cameras]
         for name, config in (("default", DepthConfig(stride=8)), ("crossdtr", DepthConfig.preset("crossdtr"))):

@@ -6,7 +6,7 @@ import numpy as np
 from click.testing import CliRunner
 
 import depthlabels as dl
-from cli.main import cli
+from depthlabels.cli.main import cli
 from tests.test_boxes import load_demo
 
 

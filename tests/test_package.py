@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 import depthlabels as dl
-from cli.main import COMMANDS, cli
+from depthlabels.cli.main import COMMANDS, cli
 
 
 def test_import_is_light():
@@ -52,7 +52,7 @@ def test_demo_writes_pngs(tmp_path):
 
 
 def test_console_script_maps_library_errors_to_exit_2(tmp_path):
-    exe = [sys.executable, "-c", "from cli.main import main; main()"]
+    exe = [sys.executable, "-c", "from depthlabels.cli.main import main; main()"]
     proc = subprocess.run(exe + ["targets", "--info", str(tmp_path / "missing.pkl"), "--out", str(tmp_path / "x.npz")],
                           capture_output=True, text=True)
     assert proc.returncode == 2, proc.stderr

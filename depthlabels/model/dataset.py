@@ -24,12 +24,9 @@ __all__ = ["DepthTargetsDataset", "collate_targets", "read_image"]
 
 def read_image(path: str | Path) -> np.ndarray:
     """An image file as (H, W, 3) uint8 RGB; DatasetError naming the file when it cannot be read."""
-    import cv2
+    from ..data.images import load_image
 
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DatasetError(f"{path}: cannot read the camera image (missing or not an image)")
-    return image[..., ::-1]
+    return load_image(path)[..., ::-1]
 
 
 def _warp(image: np.ndarray, aug: np.ndarray, out_size: tuple[int, int],

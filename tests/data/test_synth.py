@@ -563,7 +563,7 @@ def test_write_sensor_files_selects_kinds(tmp_path):
 # ---- CLI ---------------------------------------------------------------------------------------------
 
 def test_cli_help():
-    from cli.synth import synth
+    from depthlabels.cli.synth import synth
 
     out = CliRunner().invoke(synth, ["--help"])
     assert out.exit_code == 0
@@ -572,7 +572,7 @@ def test_cli_help():
 
 
 def test_cli_run_and_errors(tmp_path):
-    from cli.main import cli
+    from depthlabels.cli.main import cli
 
     runner = CliRunner()
     out = runner.invoke(cli, ["synth", str(tmp_path / "d"), "--scenes", "3", "--samples", "2", "--seed", "4",

@@ -7,7 +7,7 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from cli.main import cli, main
+from depthlabels.cli.main import cli, main
 from depthlabels.eval import evaluate
 
 

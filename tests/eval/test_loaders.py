@@ -128,7 +128,7 @@ def gt_file(tmp_path):
 
 
 def _cli(args):
-    from cli.main import cli
+    from depthlabels.cli.main import cli
 
     return CliRunner().invoke(cli, args, catch_exceptions=False)
 

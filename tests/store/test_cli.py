@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 import depthlabels as dl
-from cli.main import cli
+from depthlabels.cli.main import cli
 from tests.store.conftest import TARGETS, VERSION, assert_same_arrays
 
 SUMMARY = re.compile(
@@ -48,7 +48,7 @@ def test_precompute_command_matches_the_library(synth_root, serial_store, tmp_pa
 def test_progress_bar_follows_the_reports(monkeypatch):
     import io
 
-    from cli.precompute import _ProgressBar
+    from depthlabels.cli.precompute import _ProgressBar
 
     stream = io.StringIO()
     monkeypatch.setattr("sys.stderr", stream)
@@ -134,7 +134,7 @@ def test_show_writes_a_montage(image_store, tmp_path):
     root, store_path = image_store
     store = dl.open_targets(store_path)
     token = store.sample_tokens[0]
-    blank = invoke("show", store_path, "--sample", token, "--out", tmp_path / "blank.png")
+    blank = invoke("show", store_path, "--sample", token, "--no-images", "--out", tmp_path / "blank.png")
     assert blank.exit_code == 0, blank.output
     assert f"sample {token}: {len(store.boxes(0)['camera'])} boxes, 0/6 camera images" in blank.output
     framed = invoke("show", store_path, "--sample", "0", "--dataroot", root, "--out", tmp_path / "img.png")

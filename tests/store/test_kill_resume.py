@@ -34,7 +34,7 @@ def kill_root(tmp_path_factory) -> Path:
 
 
 def command(root: Path, out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-c", "from cli.main import main; main()", "precompute", "--dataroot", str(root),
+    return [sys.executable, "-c", "from depthlabels.cli.main import main; main()", "precompute", "--dataroot", str(root),
             "--version", VERSION, "--out", str(out), "--stride", "8", "--image-size", "90x176",
             "--targets", "objects,lidar", "--block-size", "1", "--quiet", *extra]
 
