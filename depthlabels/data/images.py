@@ -47,13 +47,13 @@ def load_image(path: str | Path) -> np.ndarray:
 
     path = Path(path)
     if not path.is_file():
-        raise DatasetError(f"{path}: camera image not found")
+        raise DatasetError(f"{path}: cannot read the camera image: no such file")
     if not os.access(path, os.R_OK):
-        raise DatasetError(f"{path}: camera image not readable (permission denied)")
+        raise DatasetError(f"{path}: cannot read the camera image: permission denied")
     with _opencv_log_silenced():
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
-        raise DatasetError(f"{path}: not an image OpenCV can decode")
+        raise DatasetError(f"{path}: cannot read the camera image: not an image OpenCV can decode")
     return image
 
 
