@@ -32,6 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import depthlabels as dl  # noqa: E402
+import depthlabels.testing  # noqa: E402,F401
 from _crossdtr_port import crossdtr_depth_maps, crossdtr_targets, write_floor  # noqa: E402
 
 IMAGE = (900, 1600)
@@ -40,19 +41,9 @@ BOX_COUNTS = (20, 60, 200)
 STRIDES = (16, 1)
 
 
-def camera_rig(image_size=IMAGE, focal=1266.0):
-    """(6, 4, 4) lidar2img of a nuScenes-like ring of cameras 1.5 m up, 0.5 m out."""
-    h, w = image_size
-    K = np.array([[focal, 0.0, w / 2], [0.0, focal, h / 2], [0.0, 0.0, 1.0]])
-    base = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])  # camera axes from LiDAR axes, looking +x
-    cams = []
-    for yaw in CAMERA_YAWS:
-        a = math.radians(yaw)
-        rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-        rot = base @ rz.T
-        centre = np.array([0.5 * math.cos(a), 0.5 * math.sin(a), -0.3])  # LiDAR frame (m)
-        cams.append(dl.intrinsics_4x4(K) @ dl.transform_matrix(rot, -rot @ centre))
-    return np.stack(cams)
+def camera_rig(image_size=IMAGE):
+    """(6, 4, 4) lidar2img of the nuScenes-like ring (``depthlabels.testing``) in this benchmark's camera order."""
+    return dl.testing.camera_rig(image_size, yaws_deg=CAMERA_YAWS)[0]
 
 
 def scene_boxes(rng, n):

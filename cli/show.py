@@ -22,7 +22,7 @@ from cli._options import library_errors_exit_2
 def show(store, sample, dataroot, version, target, scale, out) -> None:
     """Write a montage of the cameras of one sample of STORE (images, or blank canvases when the
     images are absent), the colour-mapped depth map and the 2D boxes over them."""
-    from depthlabels._show import write_store_montage
+    from depthlabels.viz import write_store_montage
 
     info = write_store_montage(store, sample, out, dataroot=dataroot, version=version, target=target, scale=scale)
     click.echo(f"sample {info['token']}: {info['boxes']} boxes, {info['images']}/{info['cameras']} camera "

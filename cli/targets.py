@@ -75,6 +75,6 @@ def targets(info_path, index, sample_token, data_root, preset, stride, output_si
         tiles = []
         for m, cam in enumerate(sample.cameras):
             image = cv2.imread(cam.filename) if cam.filename else None
-            tiles.append(overlay_targets(image, size, result.depth[m], config.depth_max, result.boxes2d[m], result.valid[m]))
-        write_image(png_path, montage(tiles, [c.channel for c in sample.cameras]))
+            tiles.append(overlay_targets(image, size, result.depth[m], config, result.boxes2d[m], result.valid[m]))
+        write_image(png_path, montage(tiles, [c.channel for c in sample.cameras], depth_max=config.depth_max))
         click.echo(f"wrote {png_path}")

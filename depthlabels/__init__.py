@@ -44,6 +44,8 @@ _LAZY = {
     "compose_aug": "geometry",
     "image_aug_matrix": "geometry",
     "apply_image_aug": "geometry",
+    # the camera frame (resize / crop / flip / rotate)
+    "CameraFrame": "frame",
     # boxes
     "box_corners": "boxes",
     "boxes_from_annotations": "boxes",

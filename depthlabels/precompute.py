@@ -8,7 +8,7 @@ run killed at any moment and rerun gives the arrays of an uninterrupted run (doc
 
 Per sample (:func:`sample_targets`): the reader's :class:`~depthlabels.data.info.SampleInfo`
 (boxes of the detection classes, every point count) → optional resize + crop of the camera
-frame through the augmentation matrix (:func:`plan_image_resize`) → ``object_depth_targets``
+frame (:meth:`depthlabels.frame.CameraFrame.fit`) → ``object_depth_targets``
 with the config's class / visibility / point filters.
 """
 
@@ -28,11 +28,10 @@ import numpy as np
 
 from .config import DepthConfig
 from .errors import ConfigError, DatasetError, MissingExtraError
+from .frame import CameraFrame
 from .targets import parse_targets
 
 __all__ = [
-    "ImageResize",
-    "plan_image_resize",
     "sample_targets",
     "PrecomputeJob",
     "PrecomputeSummary",
@@ -41,71 +40,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-# -- the camera frame ---------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class ImageResize:
-    """Resize-then-crop of a camera frame to a training resolution.
-
-    Attributes
-    ----------
-    source_size, size : (int, int)
-        (H, W) pixels before and after.
-    resize : float
-        Scale factor, both axes.
-    resized_size : (int, int)
-        (H, W) after the resize, before the crop.
-    crop : (int, int)
-        ``(x0, y0)``: top-left corner of the crop in the resized image (pixels).
-    matrix : ndarray (3, 3) float64
-        ``image_aug_matrix(resize, crop)``: source pixels → target pixels.
-    """
-
-    source_size: tuple[int, int]
-    size: tuple[int, int]
-    resize: float
-    resized_size: tuple[int, int]
-    crop: tuple[int, int]
-    matrix: np.ndarray
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"source_size": list(self.source_size), "size": list(self.size), "resize": self.resize,
-                "resized_size": list(self.resized_size), "crop": list(self.crop)}
-
-
-def plan_image_resize(source_size: Sequence[int], size: Sequence[int]) -> ImageResize:
-    """PETR's test-time resize + crop from a source (H0, W0) frame to a target (H, W).
-
-    ``resize = max(H / H0, W / W0)`` (the resized frame covers the target), the resized frame
-    is ``(int(H0 * resize), int(W0 * resize))``, and the crop keeps the bottom rows
-    (``y0 = H0' - H``) and the centre columns (``x0 = (W0' - W) // 2``): the sky goes first,
-    as in PETR / BEVDet (``bot_pct_lim = (0, 0)``). 900x1600 → 512x1408: resize 0.88 to
-    792x1408, crop ``(0, 280)``.
-
-    Parameters
-    ----------
-    source_size, size : (int, int)
-        (H, W) pixels.
-
-    Returns
-    -------
-    ImageResize
-    """
-    from .geometry import image_aug_matrix
-
-    h0, w0 = (int(v) for v in source_size)
-    h, w = (int(v) for v in size)
-    if min(h0, w0, h, w) <= 0:
-        raise ConfigError(f"image size: expected positive (H, W), got source {tuple(source_size)} → {tuple(size)}")
-    resize = max(h / h0, w / w0)
-    # int() as PETR does, guarded against 791.9999... when the product is an integer
-    new_h, new_w = max(int(h0 * resize + 1e-6), h), max(int(w0 * resize + 1e-6), w)
-    crop = ((new_w - w) // 2, new_h - h)
-    return ImageResize(
-        source_size=(h0, w0), size=(h, w), resize=float(resize), resized_size=(new_h, new_w), crop=crop,
-        matrix=image_aug_matrix(resize=resize, crop=(float(crop[0]), float(crop[1]))),
-    )
 
 
 # -- one sample ---------------------------------------------------------------------------------
@@ -126,7 +60,7 @@ def sample_targets(
     config : DepthConfig
         Its class / visibility / point filters apply to the sample's boxes.
     image_size : (H, W) or None
-        Resize + crop every camera frame to this size first (:func:`plan_image_resize`); None
+        Resize + crop every camera frame to this size first (:meth:`CameraFrame.fit`); None
         keeps the source frame (all cameras must then share one size).
     targets : sequence of str
         Target kinds (see ``object_depth_targets``).
@@ -143,8 +77,8 @@ def sample_targets(
     sizes = sample.image_sizes
     lidar2img = sample.lidar2img
     if image_size is not None:
-        plans = [plan_image_resize(s, image_size) for s in sizes]
-        lidar2img = apply_image_aug(lidar2img, np.stack([p.matrix for p in plans]))
+        frames = [CameraFrame.fit(s, image_size) for s in sizes]
+        lidar2img = apply_image_aug(lidar2img, np.stack([f.matrix for f in frames]))
         size = tuple(int(v) for v in image_size)
     else:
         if len(sizes) and not np.all(sizes == sizes[0]):
@@ -315,7 +249,7 @@ def precompute(
     config : DepthConfig, default ``DepthConfig()``
     image_size : (H, W), optional
         Training resolution: each camera frame is resized and cropped to it first
-        (:func:`plan_image_resize`), e.g. (512, 1408).
+        (:meth:`CameraFrame.fit`), e.g. (512, 1408).
     targets : iterable of str or "a,b"
         Target kinds: ``objects`` (always), ``lidar``, ``object-lidar`` (these read the LiDAR files).
     workers : int
@@ -380,7 +314,7 @@ def precompute(
     else:
         frame = size
         image_info = {"size": list(frame), "rule": "petr-test: resize = max(H/H0, W/W0), crop bottom rows, centre columns",
-                      "cameras": {c.channel: plan_image_resize(s, size).to_dict()
+                      "cameras": {c.channel: CameraFrame.fit(s, size).to_dict()
                                   for c, s in zip(first.cameras, sizes)}}
     out_h, out_w, _, _ = config.output_shape(frame)
     most = max(len(tables.sample_annotations(t)) for t in tokens)

@@ -13,7 +13,7 @@ import depthlabels as dl
 from depthlabels.boxes import BOX_EDGES
 from depthlabels.errors import ConfigError
 from tests._devkit import run_devkit
-from tests._scenes import camera_rig, random_boxes
+from depthlabels.testing import camera_rig, random_boxes
 
 IMAGE = (900, 1600)
 
@@ -119,7 +119,7 @@ class TestExactRule:
 
     def test_straddling_pedestrian_naive_minmax_is_wrong(self):
         """A pedestrian beside the car, half behind the side camera's image plane."""
-        lidar2img, lidar2cam, K = camera_rig(IMAGE, yaws=[90.0])  # a camera looking left (+y)
+        lidar2img, lidar2cam, K = camera_rig(IMAGE, yaws_deg=[90.0])  # a camera looking left (+y)
         ped = np.array([[1.0, 0.9, 0.0, 0.8, 1.4, 1.8, 0.0]])  # spans the camera plane (camera at y = 0.5)
         corners_cam = (lidar2cam[0][:3, :3] @ dl.box_corners(ped)[0].T).T + lidar2cam[0][:3, 3]
         assert (corners_cam[:, 2] < 0).any() and (corners_cam[:, 2] > 0.1).any()
@@ -213,7 +213,7 @@ class TestCrossdtrRule:
         assert hits > 50
 
     def test_preset_keeps_far_boxes_default_drops_them(self):
-        lidar2img, _, _ = camera_rig(IMAGE, yaws=[0.0])
+        lidar2img, _, _ = camera_rig(IMAGE, yaws_deg=[0.0])
         far = np.array([[80.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0]])
         assert dl.boxes_2d(far, lidar2img, IMAGE, dl.DepthConfig.preset("crossdtr")).valid[0, 0]
         assert not dl.boxes_2d(far, lidar2img, IMAGE, dl.DepthConfig()).valid[0, 0]
@@ -222,14 +222,14 @@ class TestCrossdtrRule:
 
 class TestValidity:
     def test_box_behind_and_outside_are_invalid(self):
-        lidar2img, _, _ = camera_rig(IMAGE, yaws=[0.0])
+        lidar2img, _, _ = camera_rig(IMAGE, yaws_deg=[0.0])
         boxes = np.array([[-10.0, 0, 0, 4, 2, 1.5, 0], [10.0, 40, 0, 4, 2, 1.5, 0], [10.0, 0, 0, 4, 2, 1.5, 0]])
         for rule in ("exact", "corners", "crossdtr", "devkit"):
             got = dl.boxes_2d(boxes, lidar2img, IMAGE, rule=rule)
             assert got.valid[0].tolist() == [False, False, True], rule
 
     def test_nan_box_is_invalid(self):
-        lidar2img, _, _ = camera_rig(IMAGE, yaws=[0.0])
+        lidar2img, _, _ = camera_rig(IMAGE, yaws_deg=[0.0])
         boxes = np.array([[10.0, 0, 0, 4, 2, np.nan, 0]])
         assert not dl.boxes_2d(boxes, lidar2img, IMAGE).valid.any()
 

@@ -7,7 +7,7 @@ import pytest
 
 import depthlabels as dl
 from depthlabels.errors import ConfigError
-from tests._scenes import camera_rig, random_boxes
+from depthlabels.testing import camera_rig, random_boxes
 from tests.test_boxes import load_demo
 
 IMAGE = (900, 1600)
@@ -155,6 +155,6 @@ class TestRealSample:
         for m, cam in enumerate(cams):
             image = cv2.imread(str(mmdet3d_demo_dir / info["images"][cam]["img_path"]))
             assert image is not None and image.shape[:2] == IMAGE
-            tiles.append(overlay_targets(image, IMAGE, t.depth[m], 61.2, t.boxes2d[m], t.valid[m]))
+            tiles.append(overlay_targets(image, IMAGE, t.depth[m], dl.DepthConfig(stride=8), t.boxes2d[m], t.valid[m]))
         path = tmp_path / "real_sample.png"
         assert cv2.imwrite(str(path), montage(tiles, cams)) and path.stat().st_size > 10_000

@@ -4,8 +4,9 @@ Each item is one sample: its N camera images resized to the network's input size
 matching ``lidar2img`` matrices, and the targets of a ``depthlabels`` store
 (:func:`depthlabels.store.open_targets`) for the same sample, cameras in the store's order.
 The images go through the same resize / crop that ``depthlabels precompute`` applied when it
-made the targets (the store's ``image`` attribute), then through a resize to ``image_size``;
-``lidar2img`` follows (``geometry.apply_image_aug``), so the targets' grid and the images agree.
+made the targets (the store's ``image`` attribute), then through a resize to ``image_size``,
+as one :class:`~depthlabels.frame.CameraFrame`; ``lidar2img`` follows (``CameraFrame.apply``),
+so the targets' grid and the images agree.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 
 from ..errors import ConfigError, DatasetError, StoreError
+from ..frame import CameraFrame, store_camera_frame
 from ._checks import pair
 
 __all__ = ["DepthTargetsDataset", "collate_targets", "read_image"]
@@ -30,39 +32,6 @@ def read_image(path: str | Path) -> np.ndarray:
     if image is None:
         raise DatasetError(f"{path}: cannot read the camera image (missing or not an image)")
     return image[..., ::-1]
-
-
-def _warp(image: np.ndarray, aug: np.ndarray, out_size: tuple[int, int],
-          resized_size: tuple[int, int] | None = None) -> np.ndarray:
-    """Apply a resize-then-crop pixel map ``aug`` (3, 3) to ``image``, output ``out_size`` (H, W).
-
-    The image is first resized to ``resized_size`` (H', W') (default: the source size times the
-    scales, rounded) with area averaging, so thin features survive a large downscale; the crop
-    is then an integer shift when it can be, a linear warp otherwise. Pixels outside are 0.
-    """
-    import cv2
-
-    if abs(aug[0, 1]) > 1e-12 or abs(aug[1, 0]) > 1e-12 or np.any(np.abs(aug[2] - [0, 0, 1]) > 1e-12):
-        raise ConfigError(f"image transform must be a resize and crop (no rotation / flip), got {aug.tolist()}")
-    height, width = image.shape[:2]
-    sx, sy, tx, ty = aug[0, 0], aug[1, 1], aug[0, 2], aug[1, 2]
-    if sx <= 0 or sy <= 0:
-        raise ConfigError(f"image transform must keep the image upright (positive scales), got {aug.tolist()}")
-    if resized_size is None:
-        rh, rw = max(int(round(height * sy)), 1), max(int(round(width * sx)), 1)
-    else:
-        rh, rw = (int(v) for v in resized_size)
-    if (rw, rh) != (width, height):
-        image = cv2.resize(image, (rw, rh), interpolation=cv2.INTER_AREA if rw < width else cv2.INTER_LINEAR)
-    out_h, out_w = out_size
-    if abs(tx - round(tx)) < 1e-6 and abs(ty - round(ty)) < 1e-6:
-        out = np.zeros((out_h, out_w, image.shape[2]), dtype=image.dtype)
-        x0, y0 = -int(round(tx)), -int(round(ty))  # top-left of the crop in the resized image
-        src = image[max(y0, 0):max(y0 + out_h, 0), max(x0, 0):max(x0 + out_w, 0)]
-        out[max(-y0, 0):max(-y0, 0) + src.shape[0], max(-x0, 0):max(-x0, 0) + src.shape[1]] = src
-        return out
-    shift = np.array([[1.0, 0.0, tx], [0.0, 1.0, ty]])
-    return cv2.warpAffine(image, shift, (out_w, out_h), flags=cv2.INTER_LINEAR, borderValue=0)
 
 
 class DepthTargetsDataset(torch.utils.data.Dataset):
@@ -114,6 +83,7 @@ class DepthTargetsDataset(torch.utils.data.Dataset):
             raise StoreError(f"{self.store.path}: the store records no dataset version; pass version=")
         self.tables = NuScenesTables(dataroot, version)
         self.image_size = pair("image_size", image_size or self.store.image_size, where="DepthTargetsDataset")
+        CameraFrame.identity(self.store.image_size).rescaled(self.image_size)  # ConfigError now, not per item
         if sample_tokens is None:
             done = self.store.done
             self.tokens = [t for t, d in zip(self.store.sample_tokens, done) if d]
@@ -128,56 +98,32 @@ class DepthTargetsDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.tokens)
 
-    def store_frame(self, channel: str, source_size: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int] | None]:
-        """Pixel map (3, 3) from a camera's source image (H0, W0) to the store's camera frame.
+    def camera_frame(self, channel: str, source_size: tuple[int, int]) -> CameraFrame:
+        """The frame from a camera's source image (H0, W0) to the network input (``image_size``).
 
-        Uses the resize and crop precompute recorded for ``channel`` (the store's ``image``
-        attribute); a store made in the source frame gives the identity. Returns the matrix and
-        the resized (H', W') before the crop (None when there is no resize).
+        The resize and crop precompute recorded for ``channel`` (the store's ``image`` attribute;
+        the identity for a store made in the source frame), then a resize to ``image_size``.
         """
-        from ..geometry import aug_resize, image_aug_matrix
-
-        info = self.store.spec.image or {}
-        plans = info.get("cameras") or {}
-        plan = plans.get(channel)
-        if plan is not None:
-            if [int(v) for v in plan.get("source_size", source_size)] != list(source_size):
-                raise DatasetError(f"camera {channel}: the store's targets were made from "
-                                   f"{plan['source_size']} (H, W) images, the dataroot's are {list(source_size)}")
-            crop = plan.get("crop", (0, 0))
-            resized = plan.get("resized_size")
-            return (image_aug_matrix(resize=float(plan["resize"]), crop=(float(crop[0]), float(crop[1]))),
-                    None if resized is None else (int(resized[0]), int(resized[1])))
-        store_h, store_w = self.store.image_size
-        if (store_h, store_w) == tuple(source_size):
-            return np.eye(3), None
-        if plans:
-            raise StoreError(f"{self.store.path}: attribute 'image' records no resize for camera {channel!r}")
-        return aug_resize(store_w / source_size[1], store_h / source_size[0]), (store_h, store_w)
+        frame = store_camera_frame(self.store.spec.image, channel, source_size, self.store.image_size,
+                                   where=str(self.store.path))
+        return frame.rescaled(self.image_size)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         from ..data.samples import load_sample
-        from ..geometry import apply_image_aug, aug_resize, compose_aug
 
         token = self.tokens[index]
         targets = self.store[token]
         sample = load_sample(self.tables, token, cameras=self.store.cameras)
-        height, width = self.image_size
-        store_h, store_w = self.store.image_size
-        to_input = aug_resize(width / store_w, height / store_h)
         images, lidar2img = [], []
         for cam in sample.cameras:
-            to_store, resized = self.store_frame(cam.channel, cam.image_size)
+            frame = self.camera_frame(cam.channel, cam.image_size)
             pixels = read_image(cam.filename)
             if pixels.shape[:2] != cam.image_size:
                 raise DatasetError(f"{cam.filename}: image is {pixels.shape[1]}x{pixels.shape[0]} pixels, the "
                                    f"sample_data record of {cam.channel} in sample {token!r} says "
                                    f"{cam.width}x{cam.height}")
-            pixels = _warp(pixels, to_store, (store_h, store_w), resized)
-            if (height, width) != (store_h, store_w):
-                pixels = _warp(pixels, to_input, (height, width))
-            images.append(pixels)
-            lidar2img.append(apply_image_aug(cam.lidar2img, compose_aug(to_store, to_input)))
+            images.append(frame.warp(pixels))
+            lidar2img.append(frame.apply(cam.lidar2img))
         pixels = np.stack(images).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
         item: dict[str, Any] = {
             "token": token,

@@ -10,7 +10,7 @@ from tests.model._torch import import_torch
 torch = import_torch()
 
 from depthlabels.config import DepthConfig  # noqa: E402
-from depthlabels.demo import camera_rig, demo_boxes  # noqa: E402
+from depthlabels.testing import camera_rig, demo_boxes  # noqa: E402
 from depthlabels.errors import ConfigError  # noqa: E402
 from depthlabels.geometry import apply_image_aug, aug_resize  # noqa: E402
 from depthlabels.model import DDNLoss, TinyBackbone, TinyCrossDTR  # noqa: E402

@@ -18,7 +18,7 @@ from depthlabels.data.samples import load_sample  # noqa: E402
 from depthlabels.errors import DatasetError, StoreError  # noqa: E402
 from depthlabels.geometry import apply_image_aug, aug_resize  # noqa: E402
 from depthlabels.model import DepthTargetsDataset, collate_targets  # noqa: E402
-from depthlabels.precompute import plan_image_resize  # noqa: E402
+from depthlabels.frame import CameraFrame  # noqa: E402
 from depthlabels.store import open_targets  # noqa: E402
 from depthlabels.targets import object_depth_targets  # noqa: E402
 
@@ -59,7 +59,7 @@ def test_lidar2img_is_the_targets_frame(dataset, synth_root):
         remade = object_depth_targets(gt.boxes, item["lidar2img"].double().numpy(), IMAGE_SIZE, CONFIG,
                                       labels=gt.detection_name, num_points=gt.num_points, visibility=gt.visibility)
         assert (remade.bins == item["bins"].numpy()).mean() > 0.999  # float32 matrices: a rare edge cell may differ
-        plan = plan_image_resize(sample.cameras[0].image_size, IMAGE_SIZE)
+        plan = CameraFrame.fit(sample.cameras[0].image_size, IMAGE_SIZE)
         np.testing.assert_allclose(item["lidar2img"].numpy(), apply_image_aug(sample.lidar2img, plan.matrix),
                                    rtol=1e-6, atol=1e-4)
 
@@ -67,7 +67,7 @@ def test_lidar2img_is_the_targets_frame(dataset, synth_root):
 def test_images_follow_the_matrix(dataset):
     """The synthetic background's horizon (source row edge v = H0 / 2) lands where lidar2img's frame puts it."""
     item = dataset[0]
-    plan = plan_image_resize((900, 1600), IMAGE_SIZE)
+    plan = CameraFrame.fit((900, 1600), IMAGE_SIZE)
     expect = plan.matrix[1, 1] * 450.0 + plan.matrix[1, 2]  # 46.5
     gray = item["images"][:, 1].numpy()  # (N, H, W) green channel: the background is gray
     profile = np.median(gray.reshape(6, IMAGE_SIZE[0], -1), axis=(0, 2))  # median over cameras and columns

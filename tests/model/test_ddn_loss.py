@@ -12,7 +12,7 @@ from tests.model._torch import import_torch
 torch = import_torch()
 
 from depthlabels.config import DepthConfig  # noqa: E402
-from depthlabels.demo import camera_rig, demo_boxes  # noqa: E402
+from depthlabels.testing import camera_rig, demo_boxes  # noqa: E402
 from depthlabels.errors import ConfigError  # noqa: E402
 from depthlabels.model import DDNLoss, softmax_focal_loss  # noqa: E402
 from depthlabels.targets import object_depth_targets  # noqa: E402

@@ -11,7 +11,7 @@ from tests.model._torch import import_torch
 
 torch = import_torch()
 
-from depthlabels.demo import camera_rig  # noqa: E402
+from depthlabels.testing import camera_rig  # noqa: E402
 from depthlabels.errors import ConfigError  # noqa: E402
 from depthlabels.geometry import apply_image_aug, aug_resize  # noqa: E402
 from depthlabels.model import MultiAttentionDecoderLayer, PositionEncoder3D  # noqa: E402

@@ -13,7 +13,7 @@ SCRIPT = textwrap.dedent(
     sys.modules["torch"] = None  # every later `import torch` raises ImportError, as if it were not installed
     import numpy as np
     import depthlabels as dl
-    from depthlabels.demo import camera_rig, demo_boxes
+    from depthlabels.testing import camera_rig, demo_boxes
 
     out = {"torch_blocked": sys.modules.get("torch", "absent") is None}
     lidar2img, _, _ = camera_rig((900, 1600))

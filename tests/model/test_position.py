@@ -9,7 +9,7 @@ from tests.model._torch import import_torch
 
 torch = import_torch()
 
-from depthlabels.demo import camera_rig  # noqa: E402
+from depthlabels.testing import camera_rig  # noqa: E402
 from depthlabels.errors import ConfigError  # noqa: E402
 from depthlabels.geometry import apply_image_aug, aug_resize, project  # noqa: E402
 from depthlabels.model import PositionEncoder3D, inverse_sigmoid, pos2posemb3d, position_embedding_3d  # noqa: E402

@@ -140,7 +140,8 @@ def test_show_writes_a_montage(image_store, tmp_path):
     framed = invoke("show", store_path, "--sample", "0", "--dataroot", root, "--out", tmp_path / "img.png")
     assert framed.exit_code == 0 and "6/6 camera images" in framed.output, framed.output
     a, b = cv2.imread(str(tmp_path / "blank.png")), cv2.imread(str(tmp_path / "img.png"))
-    assert a.shape == b.shape == (2 * 45, 3 * 88, 3)  # 2 rows x 3 tiles of 90x176 at scale 0.5
+    assert a.shape == b.shape == (2 * 45 + 44, 3 * 88, 3)  # 2 rows x 3 tiles of 90x176 at scale 0.5, the legend
+    a, b = a[:90], b[:90]  # the tiles
     background = (a == 40).all(axis=2)  # the blank canvas where no depth and no box is drawn
     assert 0.2 < background.mean() < 0.99
     assert (b[background] != 40).any(axis=1).mean() > 0.5  # the images show through there

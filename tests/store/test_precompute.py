@@ -7,13 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 import depthlabels as dl
 from depthlabels.data import DETECTION_CLASSES, NuScenesTables, load_sample
 from depthlabels.data.points import load_points
-from depthlabels.precompute import parse_targets, plan_image_resize, precompute
+from depthlabels.precompute import parse_targets, precompute
 from tests.store.conftest import CONFIG, IMAGE_SIZE, TARGETS, VERSION, assert_same_arrays, store_arrays
 
 ALL_TARGETS = ("objects", "lidar", "object-lidar")
@@ -28,30 +26,6 @@ def reference_rows(targets, labels):
             if targets.valid[cam, box]:
                 rows.append([cam, box, labels[box], *targets.boxes2d[cam, box], targets.box_depth[cam, box]])
     return np.array(rows, dtype=np.float32).reshape(-1, 8)
-
-
-def test_plan_image_resize_is_petrs_test_crop():
-    plan = plan_image_resize((900, 1600), (512, 1408))
-    assert plan.resize == pytest.approx(0.88) and plan.resized_size == (792, 1408) and plan.crop == (0, 280)
-    assert np.allclose(plan.matrix, [[0.88, 0, 0], [0, 0.88, -280], [0, 0, 1]])
-    plan = plan_image_resize((900, 1600), IMAGE_SIZE)
-    assert plan.resize == pytest.approx(RESIZE) and plan.crop == CROP and plan.resized_size == (99, 176)
-    identity = plan_image_resize((900, 1600), (900, 1600))
-    assert identity.crop == (0, 0) and np.allclose(identity.matrix, np.eye(3))
-
-
-@settings(max_examples=200, deadline=None)
-@given(st.integers(10, 3000), st.integers(10, 3000), st.integers(1, 3000), st.integers(1, 3000))
-def test_plan_image_resize_covers_and_crops_bottom_centre(h0, w0, h, w):
-    plan = plan_image_resize((h0, w0), (h, w))
-    new_h, new_w = plan.resized_size
-    assert new_h >= h and new_w >= w
-    assert min(new_h - h0 * plan.resize, new_w - w0 * plan.resize) <= 1e-5  # one side fits exactly
-    x0, y0 = plan.crop
-    assert y0 + h == new_h  # bottom rows kept
-    assert 0 <= x0 and abs((new_w - w - x0) - x0) <= 1  # centred columns
-    corner = plan.matrix @ np.array([w0, h0, 1.0])
-    assert np.allclose(corner[:2], [w0 * plan.resize - x0, h0 * plan.resize - y0])
 
 
 def test_parse_targets():

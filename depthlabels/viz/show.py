@@ -8,34 +8,19 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DatasetError, StoreError
+from ..errors import DatasetError, StoreError
 
-__all__ = ["store_montage", "write_store_montage", "frame_image"]
+__all__ = ["store_montage", "write_store_montage"]
 
 log = logging.getLogger(__name__)
-
-
-def frame_image(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Bring a camera image (H0, W0, 3) uint8 into a store's (H, W) frame: the resize + crop of
-    :func:`depthlabels.precompute.plan_image_resize` (identity when the sizes match)."""
-    import cv2
-
-    from .precompute import plan_image_resize
-
-    if image.shape[:2] == tuple(size):
-        return image
-    plan = plan_image_resize(image.shape[:2], size)
-    new_h, new_w = plan.resized_size
-    x0, y0 = plan.crop
-    resized = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA)
-    return np.ascontiguousarray(resized[y0:y0 + size[0], x0:x0 + size[1]])
 
 
 def _camera_images(store, token: str, dataroot: str | Path, version: str | None) -> list[np.ndarray | None]:
     """Each camera's image in the store's frame, None where the dataroot has no such file."""
     import cv2
 
-    from .data.nuscenes import NuScenesTables
+    from ..data.nuscenes import NuScenesTables
+    from ..frame import store_camera_frame
 
     version = version or (store.attrs.get("dataset") or {}).get("version")
     if not version:
@@ -52,7 +37,10 @@ def _camera_images(store, token: str, dataroot: str | Path, version: str | None)
         image = cv2.imread(str(path)) if path.is_file() else None
         if image is None:
             log.info("%s: no image, drawing a blank canvas", path)
-        images.append(None if image is None else frame_image(image, store.image_size))
+            images.append(None)
+            continue
+        frame = store_camera_frame(store.spec.image, channel, image.shape[:2], store.image_size, where=str(store.path))
+        images.append(frame.warp(image))
     return images
 
 
@@ -86,8 +74,9 @@ def store_montage(
     info : dict
         ``token``, ``boxes`` (rows drawn), ``images`` (cameras with an image), ``cameras``.
     """
-    from .store import open_targets
-    from .viz import montage, overlay_targets
+    from ..store import open_targets
+    from .montage import montage
+    from .overlay import overlay_targets
 
     store = open_targets(store_path)
     if isinstance(key, str) and key not in store.sample_tokens and key.isdigit():
@@ -102,9 +91,9 @@ def store_montage(
     tiles = []
     for c, channel in enumerate(store.cameras):
         mine = rows["camera"] == c
-        tiles.append(overlay_targets(images[c], store.image_size, maps[target][c], store.config.depth_max,
+        tiles.append(overlay_targets(images[c], store.image_size, maps[target][c], store.config,
                                      rows["uv"][mine].astype(np.float64)))
-    picture = montage(tiles, list(store.cameras), cols=3, scale=scale)
+    picture = montage(tiles, list(store.cameras), cols=3, scale=scale, depth_max=store.config.depth_max)
     info = {"token": token, "boxes": int(len(rows["camera"])), "images": sum(im is not None for im in images),
             "cameras": len(store.cameras)}
     return picture, info
@@ -114,7 +103,7 @@ def write_store_montage(store_path: str | Path, key: str | int, out: str | Path,
     """:func:`store_montage` written to ``out`` (format from its suffix); returns the info dict."""
     import cv2
 
-    from .viz import write_image
+    from .montage import write_image
 
     out = Path(out)
     if not cv2.haveImageWriter(str(out)):  # before the work, not after
