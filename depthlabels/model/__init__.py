@@ -26,7 +26,7 @@ try:
 except ImportError as exc:  # torch absent (or blocked): name the extra that provides it
     raise MissingExtraError("model", "torch", "depthlabels.model") from exc
 
-from .crossdtr import TinyBackbone, TinyCrossDTR
+from .crossdtr import BOX_CODE, TinyBackbone, TinyCrossDTR, decode_box_preds
 from .dataset import DepthTargetsDataset, collate_targets
 from .ddn_loss import DDNLoss, DDNLossTerms, softmax_focal_loss
 from .decoder import MultiAttentionDecoderLayer
@@ -47,6 +47,8 @@ __all__ = [
     "pos2posemb3d",
     "TinyBackbone",
     "TinyCrossDTR",
+    "BOX_CODE",
+    "decode_box_preds",
     "DepthTargetsDataset",
     "collate_targets",
 ]

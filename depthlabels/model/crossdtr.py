@@ -4,10 +4,11 @@ images (B, N, 3, H, W) → :class:`TinyBackbone` (stride s) → :class:`~depthla
 (depth logits at stride s for :class:`~depthlabels.model.DDNLoss`, depth embedding) and a 1x1
 projection of the features; PETR's 3D position embedding of the features; learned reference
 points → sine embedding → query positions; ``num_layers`` :class:`~depthlabels.model.MultiAttentionDecoderLayer`;
-a shared class head and box head per layer. The box code is PETR's (``cx, cy, log w, log l, cz,
-log h, sin, cos, vx, vy``) with the centre decoded relative to the reference points and mapped to
-``pc_range`` metres. No matcher or box loss ships here: train the depth branch with DDNLoss and
-plug the outputs into a detection codebase's losses.
+a shared class head and box head per layer. The box code is :data:`BOX_CODE` (``cx, cy, log l,
+log w, cz, log h, sin, cos, vx, vy``): the layout ``depthlabels.decode_outputs`` reads by default
+(``box_convention="mmdet3d"``), so the two wire together as they are; the centre is decoded
+relative to the reference points and mapped to ``pc_range`` metres. No matcher or box loss ships
+here: train the depth branch with DDNLoss and plug the outputs into a detection codebase's losses.
 """
 
 from __future__ import annotations
@@ -24,7 +25,36 @@ from .decoder import MultiAttentionDecoderLayer
 from .depth_predictor import DepthPredictor
 from .position import DEFAULT_POSITION_RANGE, PositionEncoder3D, inverse_sigmoid, pos2posemb3d
 
-__all__ = ["TinyBackbone", "TinyCrossDTR"]
+__all__ = ["BOX_CODE", "TinyBackbone", "TinyCrossDTR", "decode_box_preds"]
+
+#: The last axis of ``TinyCrossDTR``'s ``box_preds``: LiDAR frame, metres, radians, m/s; ``l`` is the
+#: box's x-size at yaw 0 (along its heading), ``w`` its y-size. The order of ``decode_outputs``'s
+#: default ``box_convention="mmdet3d"``.
+BOX_CODE = ("cx", "cy", "log_l", "log_w", "cz", "log_h", "sin_yaw", "cos_yaw", "vx", "vy")
+
+
+def decode_box_preds(box_preds: Tensor) -> tuple[Tensor, Tensor]:
+    """The boxes a :data:`BOX_CODE` regression stands for.
+
+    Parameters
+    ----------
+    box_preds : Tensor of shape (..., 10)
+        ``TinyCrossDTR``'s ``box_preds`` (centre already in metres).
+
+    Returns
+    -------
+    boxes : Tensor of shape (..., 7)
+        ``[x, y, z, l, w, h, yaw]`` (LiDAR frame, z the gravity centre), the package's convention.
+    velocity : Tensor of shape (..., 2)
+        ``(vx, vy)`` m/s.
+    """
+    if box_preds.shape[-1] != len(BOX_CODE):
+        raise ConfigError(f"box_preds: expected a last axis of {len(BOX_CODE)} ({', '.join(BOX_CODE)}), "
+                          f"got shape {tuple(box_preds.shape)}")
+    code = {name: box_preds[..., i] for i, name in enumerate(BOX_CODE)}
+    boxes = torch.stack([code["cx"], code["cy"], code["cz"], code["log_l"].exp(), code["log_w"].exp(),
+                         code["log_h"].exp(), torch.atan2(code["sin_yaw"], code["cos_yaw"])], dim=-1)
+    return boxes, torch.stack([code["vx"], code["vy"]], dim=-1)
 
 
 class TinyBackbone(nn.Module):
@@ -158,7 +188,8 @@ class TinyCrossDTR(nn.Module):
         dict
             ``depth``: the :class:`~depthlabels.model.DepthPrediction` (logits (B·N, D+1, h, w) at
             ``config.stride``); ``cls_logits``: (L, B, Q, num_classes); ``box_preds``: (L, B, Q, 10),
-            centre in metres (LiDAR frame); ``reference_points``: (Q, 3) in [0, 1].
+            :data:`BOX_CODE` with the centre in metres (LiDAR frame; :func:`decode_box_preds` gives
+            the boxes); ``reference_points``: (Q, 3) in [0, 1].
         """
         where = "TinyCrossDTR.forward"
         images = as_tensor("images", images, ndim=5, where=where)

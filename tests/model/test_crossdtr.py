@@ -74,3 +74,40 @@ def test_rejects_mismatched_inputs(scene):
         model(torch.rand(1, 6, 3, *size), torch.zeros(1, 5, 4, 4))
     with pytest.raises(ConfigError, match="output_size"):
         TinyCrossDTR(DepthConfig(output_size=(4, 8)))
+
+
+def test_decoder_defaults_read_the_boxes_the_model_encodes(scene):
+    """Wired together with defaults, ``decode_outputs`` gets the sizes the model's box code means.
+
+    The box head is made to emit one known box (a 4.5 m long, 1.9 m wide car at yaw 0.3) for every
+    query; decoding with ``decode_outputs``' defaults must give l = 4.5, w = 1.9 (not swapped), and
+    the same boxes as the model's own ``decode_box_preds``.
+    """
+    from depthlabels import decode_outputs
+    from depthlabels.model import BOX_CODE, decode_box_preds
+
+    size, lidar2img = scene
+    torch.manual_seed(0)
+    model = TinyCrossDTR(DepthConfig(stride=8, num_bins=4), num_classes=10, embed_dims=8, num_queries=5,
+                         num_heads=2, num_groups=4)
+    length, width, height, yaw, velocity = 4.5, 1.9, 1.6, 0.3, (1.0, -0.5)
+    code = {"log_l": np.log(length), "log_w": np.log(width), "log_h": np.log(height),
+            "sin_yaw": np.sin(yaw), "cos_yaw": np.cos(yaw), "vx": velocity[0], "vy": velocity[1]}
+    last = model.reg_branch[-1]
+    with torch.no_grad():
+        last.weight[[BOX_CODE.index(k) for k in code]] = 0.0
+        for name, value in code.items():
+            last.bias[BOX_CODE.index(name)] = float(value)
+    images = torch.rand(1, 6, 3, *size)
+    with torch.no_grad():
+        out = model(images, torch.as_tensor(lidar2img[None], dtype=torch.float32))
+    preds = out["box_preds"][-1, 0].double()
+    ours, our_velocity = decode_box_preds(preds)
+    assert torch.allclose(ours[:, 3:], torch.tensor([length, width, height, yaw], dtype=torch.float64))
+    decoded = decode_outputs(out["cls_logits"][-1, 0].double().numpy(), preds.numpy(), post_center_range=None)
+    assert decoded.boxes.shape == (5 * 10, 7)  # every (query, class) pair; centres compared as a set
+    np.testing.assert_allclose(decoded.boxes[:, 3:], np.tile([length, width, height, yaw], (50, 1)), atol=1e-9)
+    np.testing.assert_allclose(np.unique(decoded.boxes[:, :3].round(9), axis=0),
+                               np.unique(ours[:, :3].numpy().round(9), axis=0))
+    np.testing.assert_allclose(decoded.velocity, np.tile(velocity, (50, 1)), atol=1e-12)
+    np.testing.assert_allclose(our_velocity.numpy(), np.tile(velocity, (5, 1)), atol=1e-12)
