@@ -12,14 +12,15 @@ import dataclasses
 import logging
 import time
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
 from ..errors import ResultsError
 from ..geometry import yaw_from_quaternion
-from .config import DETECTION_NAMES, DetectionConfig, load_config
-from .data import EvalBoxes, GroundTruth
+from ..data.categories import DETECTION_CLASSES
+from .config import DetectionConfig, load_config
+from .containers import EvalBoxes, GroundTruth
 from .filters import filter_mask
 from .matching import greedy_match, load_kernels, pair_errors, sort_order
 from .metrics import MetricData, accumulate, summarize
@@ -93,6 +94,21 @@ class EvalResult:
         return {f"{name}:{th}": md.to_dict() for (name, th), md in self.metric_data.items()}
 
 
+class _TPFields(NamedTuple):
+    """The fields of some boxes that the TP errors read, gathered once per class."""
+
+    xy: np.ndarray  # (M, 2) float64, m, global
+    velocity: np.ndarray  # (M, 2) float64, m/s
+    size: np.ndarray  # (M, 3) float64, (w, l, h) m
+    yaw: np.ndarray  # (M,) float64, rad (the devkit's quaternion_yaw)
+    attribute: np.ndarray  # (M,) int8, -1 = none
+
+    @classmethod
+    def gather(cls, boxes: EvalBoxes, rows: np.ndarray) -> "_TPFields":
+        return cls(boxes.translation[rows, :2], boxes.velocity[rows], boxes.size[rows],
+                   yaw_from_quaternion(boxes.rotation[rows]) if rows.size else np.zeros(0), boxes.attribute[rows])
+
+
 def align_samples(preds: EvalBoxes, gt: GroundTruth, *, subset: bool = False,
                   source: str = "results", split: str | None = None) -> tuple[GroundTruth, np.ndarray]:
     """Check the results' samples against the ground truth's; map each prediction to a GT sample.
@@ -152,7 +168,7 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
     matches : dict of class to ClassMatches
     """
     ths = config.dist_ths
-    codes = np.arange(len(DETECTION_NAMES) + 1)
+    codes = np.arange(len(DETECTION_CLASSES) + 1)
     # rows of each class, in row order (a stable sort): the devkit's flat order within the class
     pred_by_label = np.argsort(preds.label, kind="stable")
     pred_bounds = np.searchsorted(preds.label[pred_by_label], codes)
@@ -161,7 +177,7 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
     metric_data: dict = {}
     matches: dict = {}
     for name in config.class_names:
-        code = DETECTION_NAMES.index(name)
+        code = DETECTION_CLASSES.index(name)
         gi = gt_by_label[gt_bounds[code]:gt_bounds[code + 1]]
         pi = pred_by_label[pred_bounds[code]:pred_bounds[code + 1]]
         npos = int(gi.size)
@@ -180,21 +196,18 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
         period = config.period_of(name)
         # the class's matched predictions (at any threshold) and its GT, gathered once
         hit = np.flatnonzero((local >= 0).any(axis=0))
-        p_rows = pi[hit]
-        P = (preds.translation[p_rows, :2], preds.velocity[p_rows], preds.size[p_rows],
-             yaw_from_quaternion(preds.rotation[p_rows]) if p_rows.size else np.zeros(0), preds.attribute[p_rows])
-        G = (gt.translation[gi, :2], gt.velocity[gi], gt.size[gi], yaw_from_quaternion(gt.rotation[gi]),
-             gt.attribute[gi])
+        pred = _TPFields.gather(preds, pi[hit])
+        truth = _TPFields.gather(gt, gi)
         slot = np.full(pi.size, -1, dtype=np.int64)
         slot[hit] = np.arange(hit.size)
         for t, th in enumerate(ths):
             is_tp = local[t] >= 0
-            k = slot[is_tp]
-            g = local[t][is_tp]
-            trans, vel, scale, orient = pair_errors(P[0][k], G[0][g], P[1][k], G[1][g], P[2][k], G[2][g],
-                                                    P[3][k], G[3][g], period)
-            gt_attr = G[4][g]
-            acc = np.where(gt_attr < 0, np.nan, (gt_attr == P[4][k]).astype(np.float64))
+            k = slot[is_tp]  # rows of ``pred``
+            g = local[t][is_tp]  # rows of ``truth``
+            trans, vel, scale, orient = pair_errors(pred.xy[k], truth.xy[g], pred.velocity[k], truth.velocity[g],
+                                                    pred.size[k], truth.size[g], pred.yaw[k], truth.yaw[g], period)
+            gt_attr = truth.attribute[g]
+            acc = np.where(gt_attr < 0, np.nan, (gt_attr == pred.attribute[k]).astype(np.float64))
             errors = {"trans_err": trans, "vel_err": vel, "scale_err": scale, "orient_err": orient,
                       "attr_err": 1 - acc}
             metric_data[(name, th)] = accumulate(scores, is_tp, npos, errors)
