@@ -24,19 +24,14 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ._parse import parse_image_size
 from .errors import ConfigError
 
 __all__ = ["CameraFrame", "store_camera_frame"]
 
 
 def _size(name: str, value: Sequence[int]) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"CameraFrame: {name} must be (H, W) pixels, got {value!r}") from None
-    if h <= 0 or w <= 0:
-        raise ConfigError(f"CameraFrame: {name} must be positive (H, W) pixels, got {tuple(value)!r}")
-    return h, w
+    return parse_image_size(value, f"CameraFrame {name}")
 
 
 @dataclasses.dataclass(frozen=True)

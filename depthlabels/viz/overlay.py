@@ -6,6 +6,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .._parse import parse_image_size
 from ..config import DepthConfig
 from ..errors import ConfigError
 from .colour import colorize_depth
@@ -35,10 +36,10 @@ def cells_to_pixels(cells: np.ndarray, image_size: Sequence[int], cell_size: Seq
     cells = np.asarray(cells)
     if cells.ndim != 2:
         raise ConfigError(f"cells: expected a (H_out, W_out) map, got shape {cells.shape}")
-    height, width = (int(v) for v in image_size)
+    height, width = parse_image_size(image_size)
     cell_h, cell_w = (float(v) for v in cell_size)
-    if min(height, width) <= 0 or not (cell_h > 0 and cell_w > 0):
-        raise ConfigError(f"image_size / cell_size: expected positive sizes, got {tuple(image_size)} / {tuple(cell_size)}")
+    if not (cell_h > 0 and cell_w > 0):
+        raise ConfigError(f"cell_size: expected positive (cell_h, cell_w) pixels, got {tuple(cell_size)}")
     out_h, out_w = cells.shape
     rows = np.floor((np.arange(height) + 0.5) / cell_h).astype(np.int64)
     cols = np.floor((np.arange(width) + 0.5) / cell_w).astype(np.int64)
@@ -83,7 +84,7 @@ def overlay_targets(
     """
     import cv2
 
-    height, width = (int(v) for v in image_size)
+    height, width = parse_image_size(image_size)
     out_h, out_w, cell_h, cell_w = config.output_shape((height, width))
     depth = np.asarray(depth, np.float32)
     if depth.shape != (out_h, out_w):
