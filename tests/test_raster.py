@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 import depthlabels as dl
 from depthlabels.errors import ConfigError, DepthLabelsError
+from depthlabels.testing import camera_rig
 from depthlabels.raster import (
     lidar_depth_map,
     object_lidar_depth,
@@ -129,21 +130,9 @@ def ref_object_lidar(depth, owner, points, boxes, cams, image_size, out_shape, d
 # -- scene helpers -----------------------------------------------------------------------------
 
 
-def rig(image_size, yaws=(0.0, -60.0, 180.0, 60.0), focal=None):
-    """(M, 4, 4) lidar2img of pinhole cameras at the origin looking along LiDAR yaw ``yaws`` (deg)."""
-    h, w = image_size
-    f = focal or 0.8 * w
-    K = np.array([[f, 0, w / 2, 0], [0, f, h / 2, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-    base = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
-    cams = []
-    for yaw in yaws:
-        a = math.radians(yaw)
-        rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
-        T = np.eye(4)
-        T[:3, :3] = base @ rz.T
-        T[:3, 3] = [0.0, 0.3, 0.1]
-        cams.append(K @ T)
-    return np.stack(cams)
+def rig(image_size, yaws=(0.0, -60.0, 180.0, 60.0)):
+    """(M, 4, 4) lidar2img of ``depthlabels.testing``'s ring with a focal of 0.8 W, looking along ``yaws`` (deg)."""
+    return camera_rig(image_size, focal=0.8 * image_size[1], yaws_deg=yaws)[0]
 
 
 def scene_boxes(rng, n):
