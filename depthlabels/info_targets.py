@@ -170,9 +170,8 @@ def targets_montage(sample: SampleInfo, targets: DepthTargets, config: DepthConf
     tiles = []
     for m, camera in enumerate(sample.cameras):
         image = load_image(camera.filename) if camera.filename else None
-        tiles.append(overlay_targets(image, size, targets.depth[m], config.depth_max, targets.boxes2d[m],
-                                     targets.valid[m]))
-    return montage(tiles, [c.channel for c in sample.cameras])
+        tiles.append(overlay_targets(image, size, targets.depth[m], config, targets.boxes2d[m], targets.valid[m]))
+    return montage(tiles, [c.channel for c in sample.cameras], depth_max=config.depth_max)
 
 
 def write_info_targets(
