@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from cli.main import cli
+from depthlabels.cli.main import cli
 from depthlabels.data.nuscenes import NuScenesTables, detect_version, table_folders
 from depthlabels.data.splits import named_splits, require_split, validation_split
 from depthlabels.errors import ConfigError, DatasetError
