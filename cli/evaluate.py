@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import click
 
-from cli._options import library_errors_exit_2
+from ._options import dataset_options
 
 
 @click.command("eval")
 @click.argument("results", type=click.Path(dir_okay=False))
 @click.option("--dataroot", type=click.Path(file_okay=False), default=None,
-              help="nuScenes-format dataroot (DATAROOT/VERSION/*.json); needs --version and --split.")
-@click.option("--version", default="v1.0-trainval", show_default=True, help="Table version under the dataroot.")
-@click.option("--split", default="val", show_default=True,
-              help="Split name (train, val, mini_val, ... or a key of VERSION/splits.json) or a file of scene names.")
+              help="nuScenes-format dataroot (DATAROOT/VERSION/*.json).")
+@dataset_options("validation")
 @click.option("--gt", "gt_json", type=click.Path(dir_okay=False), default=None,
               help="A GT JSON file from `depthlabels gt` (instead of --dataroot).")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
@@ -27,7 +25,6 @@ from cli._options import library_errors_exit_2
 @click.option("--subset", is_flag=True,
               help="Evaluate only the samples present in the results (default: a missing sample is an error).")
 @click.option("--no-convention-check", is_flag=True, help="Skip the swapped-w/l / yaw-offset / frame check.")
-@library_errors_exit_2
 def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray_analysis, ray_angle,
              distance_bins, subset, no_convention_check):
     """Evaluate RESULTS.json (nuScenes submission format) against --dataroot or --gt.
@@ -51,4 +48,13 @@ def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray
     click.echo(run.text)
     for warning in run.warnings:
         click.echo(f"warning: {warning}", err=True)
-    click.echo(f"\nwrote {run.files['summary']} and {run.files['details']}")
+    click.echo(f"\n{written_line(out, run.files)}")
+
+
+def written_line(out, files) -> str:
+    """``wrote N files into OUT: a.json, b.json, plots/c.png`` (paths relative to OUT)."""
+    from pathlib import Path
+
+    out = Path(out)
+    names = [str(Path(f).relative_to(out)) if Path(f).is_relative_to(out) else str(f) for f in files]
+    return f"wrote {len(names)} files into {out}: {', '.join(names)}"

@@ -6,8 +6,7 @@ import json
 
 import click
 
-from cli._options import DepthLabelsExit, library_errors_exit_2
-from cli.precompute import format_bytes
+from ._format import format_bytes
 
 
 @click.command("inspect")
@@ -16,11 +15,22 @@ from cli.precompute import format_bytes
 @click.option("--verify", is_flag=True,
               help="Read back every done sample (every array, checksums verified); list the damaged ones and exit "
                    "with code 2 when there are any.")
-@library_errors_exit_2
-def inspect_store(store, as_json, verify) -> None:
-    """Print STORE's configuration, completion (done / total), bytes on disk and per sample, and the
-    fraction of foreground cells per camera (over the done samples)."""
+@click.option("--tokens", is_flag=True,
+              help="List the samples instead: index, token and done/pending, one sample a line.")
+def inspect_store(store, as_json, verify, tokens) -> None:
+    """Print STORE's configuration, completion (done / total), files and bytes on disk, and the
+    fraction of foreground cells per camera (over the done samples); or, with --tokens, its samples."""
+    from depthlabels.errors import StoreError
     from depthlabels.store import open_targets, summarize_store
+
+    if tokens:
+        targets = open_targets(store)
+        samples = [(i, token, bool(done)) for i, (token, done) in enumerate(zip(targets.sample_tokens, targets.done))]
+        if as_json:
+            click.echo(json.dumps([{"index": i, "token": t, "done": d} for i, t, d in samples], indent=2))
+        else:
+            click.echo("\n".join(f"{i}\t{t}\t{'done' if d else 'pending'}" for i, t, d in samples))
+        return
 
     s = summarize_store(store, verify=verify)
     damaged = s.damaged or {}
@@ -69,5 +79,5 @@ def inspect_store(store, as_json, verify) -> None:
             lines += [f"  damaged {i} {tokens[i]}: " + "; ".join(p) for i, p in sorted(damaged.items())]
         click.echo("\n".join(lines))
     if damaged:
-        raise DepthLabelsExit(f"{s.path}: {len(damaged)} damaged sample(s); rerun precompute with the same options "
-                              "to repair them")
+        raise StoreError(f"{s.path}: {len(damaged)} damaged sample(s); rerun precompute with the same options "
+                         "to repair them")

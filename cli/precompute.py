@@ -8,17 +8,9 @@ import time
 
 import click
 
-from cli._options import (config_from_options, library_errors_exit_2, output_size_option, parse_hw, preset_option,
-                          stride_option)
-
-
-def format_bytes(n: float) -> str:
-    """``1234567`` → ``"1.2 MB"`` (decimal units)."""
-    for unit in ("B", "kB", "MB", "GB", "TB"):
-        if abs(n) < 1000 or unit == "TB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000.0
-    return f"{n:.1f} TB"
+from ._format import format_bytes
+from ._options import (config_from_options, dataset_options, output_size_option, parse_hw, preset_option,
+                       stride_option, targets_option)
 
 
 def parse_workers(ctx, param, value: str) -> int | str:
@@ -37,9 +29,7 @@ def parse_workers(ctx, param, value: str) -> int | str:
 @click.command("precompute")
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False, exists=True),
               help="nuScenes-format dataroot (tables under DATAROOT/VERSION).")
-@click.option("--version", "version", default="v1.0-trainval", show_default=True, help="Table folder name.")
-@click.option("--split", default=None,
-              help="Split name (train, val, mini_val, ...), a split file, or omit for every sample.")
+@dataset_options("required")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=True, file_okay=False),
               help="Store directory (STORE.zarr).")
 @preset_option
@@ -47,9 +37,7 @@ def parse_workers(ctx, param, value: str) -> int | str:
 @output_size_option
 @click.option("--image-size", default=None, metavar="HxW",
               help="Resize + crop each camera frame to this training size first (e.g. 512x1408; docs/formats.md).")
-@click.option("--targets", "kinds", default="objects", show_default=True,
-              help="Comma-separated subset of objects,lidar,object-lidar (lidar kinds read the LiDAR files and "
-                   "also store the points projected into each camera).")
+@targets_option()
 @click.option("--no-maps", is_flag=True, help="Leave the dense maps out: geometry, box rows (and points) only.")
 @click.option("--workers", default="auto", show_default=True, callback=parse_workers,
               help="Local worker processes, or auto (no more than the cores and the shards to compute).")
@@ -60,12 +48,11 @@ def parse_workers(ctx, param, value: str) -> int | str:
 @click.option("--overwrite", is_flag=True, help="Replace an existing store made with another configuration.")
 @click.option("--force-unlock", is_flag=True, help="Break the store's writer lock whoever holds it.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary line.")
-@library_errors_exit_2
 def precompute(dataroot, version, split, out, preset, stride, output_size, image_size, kinds, no_maps, workers,
                dask_scheduler, shard_size, overwrite, force_unlock, quiet) -> None:
     """Precompute object-wise depth targets for every sample of a split into a zarr store.
 
-    A rerun resumes and repairs: done shards that read back intact are skipped, the others
+    The LiDAR target kinds also store the points projected into each camera. A rerun resumes and repairs: done shards that read back intact are skipped, the others
     recomputed. A store made with another configuration is refused unless --overwrite. One
     run at a time writes a store (a lock file STORE.lock beside it).
     """

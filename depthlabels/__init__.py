@@ -44,6 +44,8 @@ _LAZY = {
     "compose_aug": "geometry",
     "image_aug_matrix": "geometry",
     "apply_image_aug": "geometry",
+    # the camera frame (resize / crop / flip / rotate)
+    "CameraFrame": "frame",
     # boxes
     "box_corners": "boxes",
     "boxes_from_annotations": "boxes",
@@ -64,7 +66,7 @@ _LAZY = {
     # evaluation (devkit-exact nuScenes metrics) and head decoding
     "evaluate": "eval",
     "load_results": "eval",
-    "decode_outputs": "head",
+    "decode_outputs": "eval.head",
     # synthetic nuScenes-format data
     "write_synthetic_dataset": "data.synth",
 }

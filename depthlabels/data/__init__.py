@@ -24,9 +24,8 @@ _LAZY = {
     "resolve_split": "splits",
     "official_splits": "splits",
     "OFFICIAL_SPLITS": "splits",
-    "read_mmdet3d_infos": "mmdet3d",
     "load_info_pkl": "mmdet3d",
-    "unpickle_info": "mmdet3d",
+    "unpickle_info": "info_pickle",
 }
 
 __all__ = sorted(_LAZY)

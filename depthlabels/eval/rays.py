@@ -21,17 +21,17 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from .._kernels.jit import kernel
 from ..errors import ConfigError
-from .config import DETECTION_NAMES
+from ..data.categories import DETECTION_CLASSES
 from .driver import EvalResult
 
 __all__ = ["ray_analysis", "ray_false_positives"]
 
 
-@numba.njit(cache=True)
+@kernel()
 def _ray_kernel(fp_xyz, fp_sample, gt_ptr, gt_xyz, gt_origin, use_3d, cos_tol, min_range_diff):
     n = fp_xyz.shape[0]
     best_gt = np.full(n, -1, dtype=np.int64)
@@ -109,7 +109,7 @@ def ray_false_positives(result: EvalResult, class_name: str, *, angle_tol_deg: f
     t = config.dist_ths.index(threshold)
     m = result.matches[class_name]
     fp_rows = m.pred_index[m.gt_index[t] < 0] if m.pred_index.size else np.zeros(0, np.int64)
-    code = DETECTION_NAMES.index(class_name)
+    code = DETECTION_CLASSES.index(class_name)
     gi = np.flatnonzero(result.gt.label == code)
     if fp_rows.size == 0 or gi.size == 0:
         return fp_rows, np.full(fp_rows.size, -1, np.int64), np.full(fp_rows.size, np.inf)

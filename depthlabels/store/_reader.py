@@ -428,14 +428,11 @@ class TargetStore:
     def store_aug(self) -> np.ndarray:
         """(C, 3, 3) float64: source pixels → the store's camera frame, per camera (identity without --image-size)."""
         if self._aug is None:
-            from ..geometry import image_aug_matrix
+            from ..frame import CameraFrame
 
             cams = (self.spec.image or {}).get("cameras") or {}
-            mats = []
-            for channel in self.cameras:
-                plan = cams.get(channel)
-                mats.append(np.eye(3) if plan is None else
-                            image_aug_matrix(resize=plan["resize"], crop=tuple(float(v) for v in plan["crop"])))
+            mats = [np.eye(3) if cams.get(channel) is None else CameraFrame.from_dict(cams[channel]).matrix
+                    for channel in self.cameras]
             self._aug = np.stack(mats)
         return self._aug
 

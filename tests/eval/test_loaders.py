@@ -128,7 +128,7 @@ def gt_file(tmp_path):
 
 
 def _cli(args):
-    from cli.main import cli
+    from depthlabels.cli.main import cli
 
     return CliRunner().invoke(cli, args, catch_exceptions=False)
 
@@ -209,7 +209,7 @@ def test_eval_boxes_checks_shapes_and_grouping():
     import pytest
 
     from depthlabels.errors import ConfigError
-    from depthlabels.eval.data import EvalBoxes
+    from depthlabels.eval.containers import EvalBoxes
 
     ok = EvalBoxes.empty(("a", "b"))
     two = dict(sample=np.array([1, 0]), translation=np.zeros((2, 3)), size=np.ones((2, 3)),

@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 import depthlabels as dl
-from cli.main import cli
+from depthlabels.cli.main import cli
 from tests.store.conftest import SHARD_SIZE, TARGETS, VERSION, assert_same_arrays
 
 SUMMARY = re.compile(
@@ -25,7 +25,7 @@ def invoke(*args: str):
 
 
 def precompute_args(root: Path, out: Path, *extra: str) -> list[str]:
-    return ["precompute", "--dataroot", str(root), "--version", VERSION, "--out", str(out),
+    return ["precompute", "--dataroot", str(root), "--version", VERSION, "--split", "all", "--out", str(out),
             "--stride", "8", "--image-size", "90x176", "--shard-size", str(SHARD_SIZE), *extra]
 
 
@@ -48,7 +48,7 @@ def test_precompute_command_matches_the_library(synth_root, serial_store, tmp_pa
 def test_progress_bar_shows_a_rate_and_a_smoothed_eta(monkeypatch):
     import io
 
-    from cli.precompute import ProgressBar
+    from depthlabels.cli.precompute import ProgressBar
 
     stream = io.StringIO()
     monkeypatch.setattr("sys.stderr", stream)
@@ -95,7 +95,7 @@ def test_precompute_bad_options_exit_2(synth_root, tmp_path, extra, message):
 
 
 def test_precompute_bad_sizes_and_dataroot_exit_2(synth_root, tmp_path):
-    bad = invoke("precompute", "--dataroot", synth_root, "--version", VERSION, "--out", tmp_path / "x.zarr",
+    bad = invoke("precompute", "--dataroot", synth_root, "--version", VERSION, "--split", "all", "--out", tmp_path / "x.zarr",
                  "--image-size", "0x176")
     assert bad.exit_code == 2 and "--image-size" in bad.output
     missing = invoke("precompute", "--dataroot", tmp_path / "nowhere", "--out", tmp_path / "x.zarr")
@@ -141,13 +141,14 @@ def test_show_writes_a_montage(image_store, tmp_path):
     root, store_path = image_store
     store = dl.open_targets(store_path)
     token = store.sample_tokens[0]
-    blank = invoke("show", store_path, "--sample", token, "--out", tmp_path / "blank.png")
+    blank = invoke("show", store_path, "--sample", token, "--no-images", "--out", tmp_path / "blank.png")
     assert blank.exit_code == 0, blank.output
     assert f"sample {token}: {len(store.boxes(0)['camera'])} boxes, 0/6 camera images" in blank.output
     framed = invoke("show", store_path, "--sample", "0", "--dataroot", root, "--out", tmp_path / "img.png")
     assert framed.exit_code == 0 and "6/6 camera images" in framed.output, framed.output
     a, b = cv2.imread(str(tmp_path / "blank.png")), cv2.imread(str(tmp_path / "img.png"))
-    assert a.shape == b.shape == (2 * 45, 3 * 88, 3)  # 2 rows x 3 tiles of 90x176 at scale 0.5
+    assert a.shape == b.shape == (2 * 45 + 44, 3 * 88, 3)  # 2 rows x 3 tiles of 90x176 at scale 0.5, the legend
+    a, b = a[:90], b[:90]  # the tiles
     background = (a == 40).all(axis=2)  # the blank canvas where no depth and no box is drawn
     assert 0.2 < background.mean() < 0.99
     assert (b[background] != 40).any(axis=1).mean() > 0.5  # the images show through there
