@@ -200,3 +200,18 @@ def test_damage_is_reported_by_verify_and_repaired_by_a_rerun(synth_root, serial
     assert again.exit_code == 0, again.output
     assert invoke("inspect", out, "--verify").exit_code == 0
     assert_same_arrays(serial_store, out)
+
+
+def test_a_lock_held_elsewhere_exits_2_naming_the_holder_unless_forced(synth_root, tmp_path):
+    import json as _json
+
+    out = tmp_path / "l.zarr"
+    lock = out.with_name(out.name + ".lock")
+    lock.write_text(_json.dumps({"pid": 4242, "host": "trainer-07.example", "started": 1.0e9}))
+    refused = invoke(*precompute_args(synth_root, out, "--quiet"))
+    assert refused.exit_code == 2 and "Traceback" not in refused.output
+    assert "pid 4242 on host 'trainer-07.example'" in refused.output and "--force-unlock" in refused.output
+    assert not out.exists() and lock.exists()
+    forced = invoke(*precompute_args(synth_root, out, "--quiet", "--force-unlock"))
+    assert forced.exit_code == 0, forced.output
+    assert dl.open_targets(out).done.all() and not lock.exists()

@@ -275,3 +275,20 @@ def test_workers_are_capped_by_cores_and_work_units(synth_root, tmp_path, caplog
         summary = precompute(synth_root, VERSION, tmp_path / "c.zarr", config=CONFIG, image_size=IMAGE_SIZE,
                              workers=100000)  # 6 samples, one shard: one work unit
     assert summary.workers == 1 and "workers: 100000 requested, using 1" in caplog.text
+
+
+def test_no_maps_keeps_the_geometry_and_box_rows(serial_store, synth_root, tmp_path):
+    out = tmp_path / "g.zarr"
+    precompute(synth_root, VERSION, out, config=CONFIG, image_size=IMAGE_SIZE, targets=TARGETS, maps=False,
+               shard_size=SHARD_SIZE, workers=1)
+    names = sorted(store_arrays(out))
+    assert not {"depth", "bins", "lidar_depth", "object_lidar_depth"} & set(names)
+    full, lean = dl.open_targets(serial_store), dl.open_targets(out)
+    with pytest.raises(dl.StoreError, match="--no-maps"):
+        lean[0]
+    for i in range(len(full)):
+        assert np.array_equal(full.geometry(i).boxes, lean.geometry(i).boxes)
+        assert np.array_equal(full.boxes(i)["uv"], lean.boxes(i)["uv"])
+        assert np.array_equal(full.lidar_points(i)["uv"], lean.lidar_points(i)["uv"])
+    on_disk = {p.name: sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) for p in (serial_store, out)}
+    assert on_disk[out.name] < on_disk[serial_store.name]
