@@ -231,6 +231,27 @@ def _delivery(path: Path, count: int) -> float:
     return count / (time.perf_counter() - t0)
 
 
+def _sweep_shards(root: Path, out: Path, config, sizes: list[int], scenes: int) -> list[tuple]:
+    """Per shard size: (size, files per sample, du / written, 1-worker samples/s, verified dense reads/s)."""
+    from depthlabels.data import NuScenesTables
+    from depthlabels.precompute import precompute
+
+    names = NuScenesTables(root, VERSION).scene_names()[:scenes]
+    rows = []
+    for size in sizes:
+        path = out / f"sweep-{size}.zarr"
+        if path.exists():
+            shutil.rmtree(path)
+        t0 = time.perf_counter()
+        summary = precompute(root, VERSION, path, split=names, config=config, workers=1, shard_size=size)
+        write = summary.total / (time.perf_counter() - t0)
+        files, apparent, blocks = _disk(path)
+        reads, _ = _reads2(path, 1000)
+        rows.append((size, files / summary.total, blocks / apparent, write, reads))
+        shutil.rmtree(path)
+    return rows
+
+
 def _rss(root: Path, out: Path, scenes: int, workers: int) -> dict:
     proc = subprocess.run([sys.executable, "-c", _RSS, str(root), VERSION, str(out), str(scenes), str(workers)],
                           cwd=REPO, capture_output=True, text=True)
@@ -249,6 +270,9 @@ def main() -> None:
                                                             "format 2]")
     parser.add_argument("--out", type=Path, default=REPO / "out" / "bench-store")
     parser.add_argument("--skip-rss", action="store_true", help="skip the parent-RSS runs")
+    parser.add_argument("--sweep-shards", default=None, metavar="S1,S2,...",
+                        help="only compare shard sizes (files, du, 1-worker write and read speed) on --sweep-scenes")
+    parser.add_argument("--sweep-scenes", type=int, default=50)
     args = parser.parse_args()
 
     from depthlabels import DepthConfig
@@ -256,6 +280,14 @@ def main() -> None:
     config = DepthConfig(stride=STRIDE)
     args.out.mkdir(parents=True, exist_ok=True)
     root = _dataset(args.out, args.scenes, args.samples)
+    if args.sweep_shards:
+        sizes = [int(v) for v in args.sweep_shards.split(",")]
+        print(f"shard size sweep on {min(args.sweep_scenes, args.scenes) * args.samples} samples (1 worker):")
+        print(f"{'shard':>6s}{'files/sample':>14s}{'du/written':>12s}{'write/s':>10s}{'reads/s':>10s}")
+        for size, files, du, write, reads in _sweep_shards(root, args.out, config, sizes,
+                                                          min(args.sweep_scenes, args.scenes)):
+            print(f"{size:6d}{files:14.4f}{du:12.2f}{write:10.1f}{reads:10.0f}")
+        return
     n = args.scenes * args.samples
     old_code = Path(tempfile.mkdtemp(prefix="format1-", dir=args.out))
     rev = _format1_code(old_code, args.format1_rev)

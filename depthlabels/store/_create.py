@@ -90,13 +90,18 @@ def create_store(path: str | Path, spec: StoreSpec, sample_tokens: Sequence[str]
         else:
             diffs = _differences(path, attrs, spec, tokens)
             if not diffs:
-                return _resume(path, spec, tokens, verify)
+                try:
+                    return _resume(path, spec, tokens, verify)
+                except StoreError as exc:  # an array's metadata missing or edited: only a rebuild helps
+                    if not overwrite:
+                        raise StoreError(f"{exc}; pass --overwrite / overwrite=True to rebuild it") from None
+                    diffs = [str(exc)]
             if not overwrite:
                 raise StoreError(
                     f"{path}: the existing store was made with another configuration: " + "; ".join(diffs)
                     + " (pass --overwrite / overwrite=True to replace it, or choose another output path)"
                 )
-            log.info("%s: overwriting a store with another configuration", path)
+            log.info("%s: overwriting the store (%s)", path, "; ".join(diffs))
             remove_store(path)
     create_layout(path, spec, tokens)
     n = len(tokens)

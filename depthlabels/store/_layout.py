@@ -20,11 +20,11 @@ import numpy as np
 
 from ..errors import StoreError
 from ._shards import ChunkError, crc32c, write_file_atomic
-from ._spec import FORMAT_NAME, ArrayLayout, StoreSpec, _jsonable, array_layouts
+from ._spec import ArrayLayout, StoreSpec, _jsonable, array_layouts
 
 __all__ = [
-    "hashed_attributes",
     "attribute_hashes",
+    "edited_attributes",
     "shard_path",
     "done_path",
     "token_path",
@@ -44,10 +44,6 @@ log = logging.getLogger(__name__)
 HASHED_ATTRIBUTES = ("config", "cameras", "image_size", "output_shape", "image", "targets", "maps", "shard_size",
                      "box_rows_per_shard", "points_uv_scale", "points_depth_scale", "box_columns", "box3d_columns",
                      "info_columns", "box_names", "num_samples", "config_hash", "spec_hash")
-
-
-def hashed_attributes() -> tuple[str, ...]:
-    return HASHED_ATTRIBUTES
 
 
 def _value_hash(value: Any) -> str:
@@ -193,7 +189,7 @@ def create_layout(path: Path, spec: StoreSpec, tokens: Sequence[str]) -> None:
             codecs = [Crc32cCodec()]
             if layout.compressor:
                 codecs.insert(0, BloscCodec(typesize=layout.dtype.itemsize, **layout.compressor))
-            group.create_array(layout.name, shape=layout.shape(n, shards, spec.shard_size), dtype=layout.dtype,
+            group.create_array(layout.name, shape=layout.shape(n, shards), dtype=layout.dtype,
                                shards=layout.shard_shape(spec.shard_size), chunks=layout.inner_shape(),
                                compressors=codecs, fill_value=layout.fill_value)
         write_tokens(temp, tokens)
@@ -228,7 +224,3 @@ def clean_leftovers(path: Path) -> int:
     if count:
         log.info("%s: removed %d leftover(s) of interrupted runs", path, count)
     return count
-
-
-def is_target_store(attrs: Mapping[str, Any] | None) -> bool:
-    return attrs is not None and attrs.get("format") == FORMAT_NAME

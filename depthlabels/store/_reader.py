@@ -55,7 +55,7 @@ def load_spec(path: Path) -> tuple[StoreSpec, dict[str, Any], int]:
 def _check_array_metadata(path: Path, spec: StoreSpec, n: int) -> None:
     """Every array's zarr.json agrees with the attributes (shape, dtype, shard and chunk shapes)."""
     shards = spec.num_shards(n)
-    expect = {name: (list(l.shape(n, shards, spec.shard_size)), l.dtype.name) for name, l in array_layouts(spec).items()}
+    expect = {name: (list(l.shape(n, shards)), l.dtype.name) for name, l in array_layouts(spec).items()}
     expect["done"] = ([n], "bool")
     expect["sample_token"] = ([n], None)
     for name, (shape, dtype) in expect.items():
@@ -63,7 +63,7 @@ def _check_array_metadata(path: Path, spec: StoreSpec, n: int) -> None:
         try:
             doc = json.loads(meta.read_text())
         except FileNotFoundError:
-            raise StoreError(f"{path}: array {name!r} is missing ({meta.name} not found); {_REPAIR}") from None
+            raise StoreError(f"{path}: array {name!r} is missing ({meta} not found): the store is refused") from None
         except (OSError, ValueError) as exc:
             raise StoreError(f"{path}: array {name!r}: unreadable metadata {meta} ({exc})") from None
         if doc.get("shape") != shape or (dtype is not None and doc.get("data_type") != dtype):
@@ -332,7 +332,7 @@ class TargetStore:
         path = self._paths.get((layout.name, shard))
         if path is None:
             path = self._paths[(layout.name, shard)] = shard_key(str(self.path), layout, shard)
-        n_inner = self.spec.shard_size if layout.per == "sample" else layout.inner_per_shard_of
+        n_inner = layout.inner_per_shard(self.spec.shard_size)
         for attempt in (0, 1):
             try:
                 fd, index = self._files.get(path, n_inner)

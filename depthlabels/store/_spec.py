@@ -100,7 +100,7 @@ class ArrayLayout:
     fill_value: int | float = 0
     compressor: dict | None = None
 
-    def shape(self, num_samples: int, num_shards: int, shard_size: int) -> tuple[int, ...]:
+    def shape(self, num_samples: int, num_shards: int) -> tuple[int, ...]:
         """The zarr array's full shape."""
         first = num_samples if self.per == "sample" else num_shards * self.rows_per_shard
         return (first, *self.item_shape)
@@ -111,9 +111,9 @@ class ArrayLayout:
     def inner_shape(self) -> tuple[int, ...]:
         return ((1 if self.per == "sample" else self.inner_rows), *self.item_shape)
 
-    @property
-    def inner_per_shard_of(self) -> int:
-        return self.rows_per_shard // self.inner_rows if self.per == "row" else 0
+    def inner_per_shard(self, shard_size: int) -> int:
+        """Inner chunks in one shard file (entries of its index)."""
+        return shard_size if self.per == "sample" else self.rows_per_shard // self.inner_rows
 
 
 # -- the store's description -------------------------------------------------------------------

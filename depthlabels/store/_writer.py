@@ -139,7 +139,7 @@ class ShardWriter:
         self._flushed: dict[str, int] = {}
         try:
             for name, layout in self.layouts.items():
-                n_inner = spec.shard_size if layout.per == "sample" else layout.inner_per_shard_of
+                n_inner = layout.inner_per_shard(spec.shard_size)
                 self._files[name] = ShardFile(shard_path(self.root, layout, self.shard), n_inner)
                 if layout.per == "row":
                     self._rows[name], self._row_used[name], self._flushed[name] = [], 0, 0

@@ -143,3 +143,16 @@ def test_lock_of_another_host_is_refused_unless_forced(tmp_path, caplog):
     with caplog.at_level("WARNING"), WriterLock(store, force_unlock=True):
         assert json.loads(lock_path(store).read_text())["pid"] == os.getpid()
     assert "--force-unlock" in caplog.text
+
+
+def test_a_missing_array_is_refused_and_overwrite_rebuilds(full):
+    path, spec, tokens, _ = full
+    import shutil
+
+    shutil.rmtree(path / "boxes2d")
+    with pytest.raises(StoreError, match="array 'boxes2d' is missing"):
+        open_targets(path)
+    with pytest.raises(StoreError, match="array 'boxes2d' is missing.*--overwrite"):
+        create_store(path, spec, tokens)
+    state = create_store(path, spec, tokens, overwrite=True)
+    assert not state.resumed and open_targets(path).done.sum() == 0
