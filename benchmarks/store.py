@@ -270,6 +270,8 @@ def main() -> None:
                                                             "format 2]")
     parser.add_argument("--out", type=Path, default=REPO / "out" / "bench-store")
     parser.add_argument("--skip-rss", action="store_true", help="skip the parent-RSS runs")
+    parser.add_argument("--reuse-stores", action="store_true",
+                        help="reuse the stores of an earlier run (no precompute timings: nan)")
     parser.add_argument("--sweep-shards", default=None, metavar="S1,S2,...",
                         help="only compare shard sizes (files, du, 1-worker write and read speed) on --sweep-scenes")
     parser.add_argument("--sweep-scenes", type=int, default=50)
@@ -292,18 +294,22 @@ def main() -> None:
     old_code = Path(tempfile.mkdtemp(prefix="format1-", dir=args.out))
     rev = _format1_code(old_code, args.format1_rev)
     stores = {name: args.out / f"{name}.zarr" for name in ("f1-w2", "f2-w2", "f2-w1")}
-    for path in stores.values():
-        if path.exists():
-            shutil.rmtree(path)
-    lock_leftovers = [p for p in args.out.glob("*.lock")]
-    for p in lock_leftovers:
-        p.unlink()
+    reuse = args.reuse_stores and all(p.exists() for p in stores.values())
+    if not reuse:
+        for path in stores.values():
+            if path.exists():
+                shutil.rmtree(path)
+        for p in args.out.glob("*.lock"):
+            p.unlink()
 
     _format1(old_code, "warm", str(root), VERSION)
     anchor = _anchor(root, config, min(args.anchor_samples, n))
-    f1_w2 = _format1(old_code, "precompute", str(root), VERSION, str(stores["f1-w2"]), str(STRIDE), "2")["seconds"]
-    f2_w2 = _precompute2(root, stores["f2-w2"], config, 2)
-    f2_w1 = _precompute2(root, stores["f2-w1"], config, 1)
+    if reuse:
+        f1_w2 = f2_w2 = f2_w1 = float("nan")
+    else:
+        f1_w2 = _format1(old_code, "precompute", str(root), VERSION, str(stores["f1-w2"]), str(STRIDE), "2")["seconds"]
+        f2_w2 = _precompute2(root, stores["f2-w2"], config, 2)
+        f2_w1 = _precompute2(root, stores["f2-w1"], config, 1)
     disk1, disk2 = _disk(stores["f1-w2"]), _disk(stores["f2-w2"])
     read1 = _format1(old_code, "read", str(stores["f1-w2"]), str(args.reads))["dense"]
     read2, crc_share = _reads2(stores["f2-w2"], args.reads)

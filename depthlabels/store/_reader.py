@@ -28,7 +28,20 @@ __all__ = ["TargetStore", "SampleGeometry", "open_targets", "load_spec"]
 
 _VISIBILITY = np.array(sorted(VISIBILITY_CODES, key=VISIBILITY_CODES.get), dtype=str)
 _REPAIR = "rerun precompute with the same options to repair it; `depthlabels inspect --verify` lists the damaged samples"
-_OPEN_FILES = 128
+
+
+def _open_files_limit() -> int:
+    """Shard files a reader keeps open: half this process's descriptor limit, at most 4096 (a trainval
+    store has ~400 files; reopening one means reading its index again)."""
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+    except (ImportError, OSError, ValueError):
+        return 256
+    if soft == resource.RLIM_INFINITY:
+        return 4096
+    return max(32, min(4096, soft // 2))
 
 
 def load_spec(path: Path) -> tuple[StoreSpec, dict[str, Any], int]:
@@ -151,9 +164,10 @@ class _Files:
     """A per-process LRU of open shard files and their decoded indexes."""
 
     def __init__(self) -> None:
-        self._open: collections.OrderedDict[str, tuple[int, list]] = collections.OrderedDict()
+        self._open: collections.OrderedDict[str, tuple[int, np.ndarray]] = collections.OrderedDict()
+        self._limit = _open_files_limit()
 
-    def get(self, path: str, n_inner: int) -> tuple[int, list]:
+    def get(self, path: str, n_inner: int) -> tuple[int, np.ndarray]:
         entry = self._open.get(path)
         if entry is not None:
             self._open.move_to_end(path)
@@ -163,12 +177,12 @@ class _Files:
         except FileNotFoundError:
             raise ChunkError(f"the shard file {path} is missing") from None
         try:
-            index = read_index(fd, os.fstat(fd).st_size, n_inner).tolist()
+            index = read_index(fd, os.fstat(fd).st_size, n_inner)
         except BaseException:
             os.close(fd)
             raise
         self._open[path] = (fd, index)
-        while len(self._open) > _OPEN_FILES:
+        while len(self._open) > self._limit:
             _, (old, _) = self._open.popitem(last=False)
             os.close(old)
         return fd, index
@@ -458,9 +472,9 @@ class TargetStore:
             image_sizes=np.array(info[1:1 + 2 * c], dtype=np.int64).reshape(c, 2), store_aug=self.store_aug(),
             lidar2ego=pose[0], ego2global=pose[1],
             boxes=boxes[:, :7], velocity=boxes[:, 7:9], labels=labels,
-            names=self._names[np.where(labels >= 0, labels, len(self.spec.box_names))],
+            names=self._names.take(labels, mode="wrap"),  # -1 (no class) wraps to the trailing ''
             num_lidar_pts=boxes[:, 10].astype(np.int64), num_radar_pts=boxes[:, 11].astype(np.int64),
-            visibility=_VISIBILITY[np.clip(boxes[:, 12].astype(np.int64), 0, len(_VISIBILITY) - 1)],
+            visibility=_VISIBILITY.take(boxes[:, 12].astype(np.int64), mode="clip"),
         )
 
     def lidar_points(self, key: str | int) -> dict[str, np.ndarray]:
