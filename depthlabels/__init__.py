@@ -50,6 +50,7 @@ _LAZY = {
     "box_corners": "boxes",
     "boxes_from_annotations": "boxes",
     "boxes_from_mmdet3d": "boxes",
+    "boxes_from_convention": "boxes",
     "boxes_2d": "boxes",
     "select_boxes": "boxes",
     # raster

@@ -1,20 +1,23 @@
 """3D boxes: corners, converters from dataset records, and the 2D box of each box in each camera.
 
 Boxes are ``(N, 7)`` float64 ``[x, y, z, l, w, h, yaw]`` in the LiDAR frame, ``z`` at the
-gravity centre, yaw (rad) about +z from +x. The four 2D-box rules (``exact``, ``corners``,
-``crossdtr``, ``devkit``) are specified in docs/conventions.md.
+gravity centre, yaw (rad) about +z from +x. mmdet3d's layouts (box objects, bottom-centred
+tensors of mmdet3d >= 1.0 and 0.x) are converted by :func:`boxes_from_convention`, never guessed.
+The four 2D-box rules (``exact``, ``corners``, ``crossdtr``, ``devkit``) and the box conventions
+are specified in docs/conventions.md.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import sys
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from .config import RULES, DepthConfig
 from ._kernels.constants import CORNER_SIGNS, RULE_CODE
 from ._parse import parse_boxes, parse_image_size, parse_lidar2img
+from .config import RULES, DepthConfig
 from .errors import ConfigError
 from .geometry import invert_rigid, quaternion_to_rotation, transform_matrix
 
@@ -25,7 +28,11 @@ __all__ = [
     "boxes_from_mmdet3d",
     "boxes_2d",
     "select_boxes",
+    "BOX_CONVENTIONS",
+    "boxes_from_convention",
+    "is_box_object",
 ]
+
 
 def box_corners(boxes: np.ndarray) -> np.ndarray:
     """The 8 corners of each box, in nuscenes-devkit ``Box.corners()`` order.
@@ -103,6 +110,122 @@ def boxes_from_mmdet3d(bbox_3d: np.ndarray) -> np.ndarray:
     """
     return parse_boxes(np.asarray(bbox_3d, dtype=np.float64).reshape(-1, np.shape(bbox_3d)[-1] if np.size(bbox_3d) else 7),
                        "bbox_3d", allow_nonfinite=True)
+
+
+#: Layouts of a plain (N, 7+) box array or tensor (docs/conventions.md, "Box conventions").
+BOX_CONVENTIONS = ("depthlabels", "mmdet3d", "mmdet3d-v0")
+
+
+def is_box_object(boxes: object) -> bool:
+    """Whether ``boxes`` is a box object (mmdet3d's ``LiDARInstance3DBoxes`` or alike): it has
+    ``gravity_center``, ``dims`` and ``yaw``, through which it is read."""
+    return all(hasattr(boxes, name) for name in ("gravity_center", "dims", "yaw"))
+
+
+def _to_numpy(value: object, name: str) -> np.ndarray:
+    """A torch tensor (any device) or array_like as a float64 ndarray."""
+    for step in ("detach", "cpu"):
+        if hasattr(value, step):
+            value = getattr(value, step)()
+    if hasattr(value, "numpy"):
+        value = value.numpy()
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: expected numbers, got {type(value).__name__}") from None
+
+
+def _parse_convention(box_convention: object) -> str:
+    if box_convention not in BOX_CONVENTIONS:
+        raise ConfigError(f"box_convention: expected one of {BOX_CONVENTIONS}, got {box_convention!r}")
+    return box_convention  # type: ignore[return-value]
+
+
+def _box_object_convention(boxes: object) -> str:
+    """The convention of an mmdet3d box object, from the version of the mmdet3d that defines its class.
+
+    mmdet3d 1.0.0rc0 changed the LiDAR box convention (``(l, w, h)`` instead of ``(w, l, h)``, yaw
+    from +x counter-clockwise); a box object of mmdet3d < 1.0 is ``"mmdet3d-v0"``, else ``"mmdet3d"``.
+
+    Raises
+    ------
+    ConfigError
+        The class is not mmdet3d's (or its version cannot be read): pass ``box_convention``.
+    """
+    module = type(boxes).__module__ or ""
+    root = sys.modules.get(module.split(".")[0]) if module.split(".")[0] == "mmdet3d" else None
+    version = str(getattr(root, "__version__", ""))
+    major = version.split(".")[0]
+    if not major.isdigit():
+        raise ConfigError(
+            f"boxes: cannot tell the convention of a {type(boxes).__name__} box object (class from "
+            f"{module!r}, mmdet3d version {version or 'unknown'}): pass box_convention='mmdet3d' (mmdet3d >= 1.0) "
+            f"or 'mmdet3d-v0' (mmdet3d 0.x)")
+    return "mmdet3d-v0" if int(major) < 1 else "mmdet3d"
+
+
+def boxes_from_convention(boxes: object, box_convention: str | None = "depthlabels") -> np.ndarray:
+    """Boxes in a named layout, or an mmdet3d box object → ``(N, 7)`` depthlabels boxes.
+
+    Parameters
+    ----------
+    boxes : array_like or tensor of shape (N, 7+), or a box object
+        A box object (anything with ``gravity_center``, ``dims`` and ``yaw``, as mmdet3d's
+        ``LiDARInstance3DBoxes``) is read through those attributes; ``box_convention`` (or, when
+        None, the version of mmdet3d that defines the object's class) says what its ``dims`` and
+        ``yaw`` mean. A plain array or tensor is read in ``box_convention``; columns after the
+        seventh (velocity) are dropped.
+    box_convention : {"depthlabels", "mmdet3d", "mmdet3d-v0"} or None, default "depthlabels"
+        ``"depthlabels"``: ``[x, y, z, l, w, h, yaw]``, z at the gravity centre (also mmdet3d >= 1.0
+        info ``bbox_3d`` / ``gt_boxes``).
+        ``"mmdet3d"``: the tensor of an mmdet3d >= 1.0 ``LiDARInstance3DBoxes``, ``[x, y, z_bottom,
+        l, w, h, yaw]``.
+        ``"mmdet3d-v0"``: the tensor of an mmdet3d 0.x ``LiDARInstance3DBoxes``, ``[x, y, z_bottom,
+        w, l, h, yaw_v0]`` with ``yaw = -yaw_v0 - π/2``.
+        None: allowed for box objects only.
+
+    Returns
+    -------
+    ndarray of shape (N, 7), float64
+        ``[x, y, z, l, w, h, yaw]``, LiDAR frame, z at the gravity centre.
+
+    Raises
+    ------
+    ConfigError
+        An unknown convention, a plain array without one, ``"depthlabels"`` for a box object, or
+        a box object whose convention cannot be told.
+    """
+    if is_box_object(boxes):
+        convention = _box_object_convention(boxes) if box_convention is None else _parse_convention(box_convention)
+        if convention == "depthlabels":
+            raise ConfigError("box_convention: a box object is mmdet3d's: expected 'mmdet3d' or 'mmdet3d-v0' "
+                              "(or None to read it from mmdet3d's version), got 'depthlabels'")
+        centre = _to_numpy(boxes.gravity_center, "boxes.gravity_center").reshape(-1, 3)
+        dims = _to_numpy(boxes.dims, "boxes.dims").reshape(-1, 3)
+        yaw = _to_numpy(boxes.yaw, "boxes.yaw").reshape(-1)
+        out = np.empty((len(centre), 7))
+        out[:, :3] = centre
+        raw_z = None
+    else:
+        if box_convention is None:
+            raise ConfigError(f"box_convention: a plain array of boxes needs one of {BOX_CONVENTIONS}, got None")
+        convention = _parse_convention(box_convention)
+        raw = parse_boxes(_to_numpy(boxes, "boxes"), allow_nonfinite=True)
+        if convention == "depthlabels":
+            return raw
+        out = raw.copy()
+        dims, yaw, raw_z = raw[:, 3:6], raw[:, 6], raw[:, 2]
+    if convention == "mmdet3d":
+        out[:, 3:6] = dims
+        out[:, 6] = yaw
+    else:  # mmdet3d-v0: dims are (w, l, h), yaw_v0 = -yaw - pi/2
+        out[:, 3] = dims[:, 1]
+        out[:, 4] = dims[:, 0]
+        out[:, 5] = dims[:, 2]
+        out[:, 6] = -yaw - np.pi / 2
+    if raw_z is not None:  # a tensor holds the bottom centre
+        out[:, 2] = raw_z + 0.5 * out[:, 5]
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,7 +13,7 @@ import numpy as np
 
 from ._kernels.constants import MODE_CODE, PIXEL_CODE, RULE_CODE
 from ._parse import parse_boxes, parse_image_size, parse_lidar2img
-from .boxes import Boxes2D, boxes_2d, select_boxes
+from .boxes import BOX_CONVENTIONS, Boxes2D, is_box_object, boxes_2d, boxes_from_convention, select_boxes
 from .config import DepthConfig
 from .discretize import discretize, discretize_constants
 from .errors import ConfigError
@@ -80,14 +80,19 @@ def parse_targets(targets: Iterable[str] | str) -> tuple[str, ...]:
     return tuple(k for k in TARGET_KINDS if k == "objects" or k in kinds)
 
 
-def _from_results_dict(results: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, tuple[int, int], dict]:
-    """Unpack an mmdet3d-style pipeline ``results`` dict."""
+def _from_results_dict(results: Mapping[str, Any], box_convention: str | None
+                       ) -> tuple[np.ndarray, np.ndarray, tuple[int, int], dict]:
+    """Unpack an mmdet3d-style pipeline ``results`` dict into depthlabels boxes, lidar2img, (H, W)."""
     missing = [k for k in ("gt_bboxes_3d", "lidar2img") if k not in results]
     if missing:
         raise ConfigError(f"results dict: missing key(s) {missing} (needs gt_bboxes_3d, lidar2img, img_shape)")
-    boxes = results["gt_bboxes_3d"]
-    boxes = getattr(boxes, "tensor", boxes)  # an mmdet3d box object or a plain array
-    boxes = np.asarray(boxes.numpy() if hasattr(boxes, "numpy") else boxes, dtype=np.float64)
+    raw = results["gt_bboxes_3d"]
+    if box_convention is None and not is_box_object(raw):
+        raise ConfigError(
+            f"results dict: gt_bboxes_3d is a plain {type(raw).__name__}, whose box layout cannot be told: "
+            f"pass box_convention= one of {BOX_CONVENTIONS} ('mmdet3d' for an mmdet3d >= 1.0 box tensor, "
+            f"bottom centre; 'mmdet3d-v0' for mmdet3d 0.x; 'depthlabels' for gravity-centred [x, y, z, l, w, h, yaw])")
+    boxes = boxes_from_convention(raw, box_convention)
     shape = results.get("img_shape", results.get("pad_shape", results.get("ori_shape")))
     if shape is None:
         raise ConfigError("results dict: missing key 'img_shape' (image height and width)")
@@ -110,15 +115,18 @@ def object_depth_targets(
     visibility: Sequence[str] | None = None,
     points: np.ndarray | None = None,
     targets: Iterable[str] | str = ("objects",),
+    box_convention: str | None = None,
 ) -> DepthTargets:
     """Object-wise sparse depth targets of one sample (CrossDTR), for M cameras at once.
 
     Parameters
     ----------
-    boxes : array_like of shape (N, 7), or an mmdet3d-style results dict
-        LiDAR-frame boxes ``[x, y, z, l, w, h, yaw]`` (z = gravity centre). A dict supplies
-        ``gt_bboxes_3d``, ``lidar2img`` (list of (4, 4)) and ``img_shape`` itself (and
-        ``gt_labels_3d`` + ``class_names`` for the class filter).
+    boxes : array_like or tensor of shape (N, 7+), a box object, or an mmdet3d-style results dict
+        LiDAR-frame boxes in ``box_convention`` (default: ``[x, y, z, l, w, h, yaw]``, z = gravity
+        centre), or an mmdet3d box object (read through its ``gravity_center``, ``dims``, ``yaw``). A
+        dict supplies ``gt_bboxes_3d`` (a box object, or a plain tensor with ``box_convention``),
+        ``lidar2img`` (list of (4, 4)) and ``img_shape`` itself (and ``gt_labels_3d`` +
+        ``class_names`` for the class filter).
     lidar2img : array_like of shape (M, 4, 4) or (M, 3, 4)
         LiDAR → image matrices, already including any image augmentation.
     image_size : (int, int)
@@ -130,6 +138,11 @@ def object_depth_targets(
         LiDAR points in the LiDAR frame (needed for the ``lidar`` and ``object-lidar`` targets).
     targets : subset of {"objects", "lidar", "object-lidar"}
         Extra targets; the object depth/bins/owner are always made.
+    box_convention : {"depthlabels", "mmdet3d", "mmdet3d-v0"}, optional
+        The layout of plain box arrays and tensors, or what a box object's ``dims`` / ``yaw`` mean
+        (:func:`~depthlabels.boxes.boxes_from_convention`, docs/conventions.md). Default: plain
+        ``boxes`` are ``"depthlabels"``; a box object's is read from its mmdet3d version; a results
+        dict's plain ``gt_bboxes_3d`` needs it given (a ConfigError otherwise).
 
     Returns
     -------
@@ -147,11 +160,14 @@ def object_depth_targets(
     config = config or DepthConfig()
     kinds = parse_targets(targets) if targets != ("objects",) else targets
     if not isinstance(boxes, np.ndarray) and isinstance(boxes, Mapping):
-        boxes, lidar2img, image_size, extras = _from_results_dict(boxes)
+        b, lidar2img, image_size, extras = _from_results_dict(boxes, box_convention)
         labels = extras.get("labels", labels)
+    elif is_box_object(boxes) or box_convention is not None:
+        b = boxes_from_convention(boxes, box_convention)
+    else:
+        b = parse_boxes(boxes, allow_nonfinite=True)
     if lidar2img is None or image_size is None:
         raise ConfigError("object_depth_targets: lidar2img and image_size are required with an array of boxes")
-    b = parse_boxes(boxes, allow_nonfinite=True)
     cams = parse_lidar2img(lidar2img)
     height, width = parse_image_size(image_size)
     out_shape = config.output_shape((height, width))

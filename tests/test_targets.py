@@ -168,11 +168,13 @@ class TestObjectDepthTargets:
     def test_results_dict_form(self, scene):
         boxes, lidar2img = scene
         results = {"gt_bboxes_3d": boxes, "lidar2img": list(lidar2img), "img_shape": [(900, 1600, 3)] * 6}
-        a = dl.object_depth_targets(results)
+        a = dl.object_depth_targets(results, box_convention="depthlabels")
         b = dl.object_depth_targets(boxes, lidar2img, IMAGE)
         np.testing.assert_array_equal(a.depth, b.depth)
+        with pytest.raises(ConfigError, match="box layout cannot be told"):  # a plain array: say its layout
+            dl.object_depth_targets(results)
         with pytest.raises(ConfigError, match="img_shape"):
-            dl.object_depth_targets({"gt_bboxes_3d": boxes, "lidar2img": list(lidar2img)})
+            dl.object_depth_targets({"gt_bboxes_3d": boxes, "lidar2img": list(lidar2img)}, box_convention="depthlabels")
 
     def test_class_filter(self, scene):
         boxes, lidar2img = scene
