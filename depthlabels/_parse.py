@@ -59,6 +59,9 @@ def parse_image_size(value: object, name: str = "image_size", *, image_shape: bo
     >>> parse_image_size([(900, 1600, 3)] * 6, "img_shape", image_shape=True)
     (900, 1600)
     """
+    if type(value) is tuple and len(value) == 2 and type(value[0]) is int and type(value[1]) is int \
+            and value[0] > 0 and value[1] > 0:
+        return value  # the common case, on every call's hot path
     expected = "(H, W) positive integer pixels or 'HxW'"
     if image_shape:
         expected = "(H, W), (H, W, C) or a per-camera list of those (all equal), positive integer pixels"
@@ -155,10 +158,13 @@ def parse_lidar2img(value: object, name: str = "lidar2img") -> np.ndarray:
         arr = arr[None]
     if arr.ndim != 3 or arr.shape[2] != 4 or arr.shape[1] not in (3, 4):
         raise ConfigError(f"{name}: expected {expected}, got {np.shape(value)}")
-    out = np.zeros((arr.shape[0], 4, 4))
-    out[:, 3, 3] = 1.0
-    out[:, : arr.shape[1]] = arr
-    if not np.all(np.isfinite(out)):
+    if arr.shape[1] == 4:
+        out = np.ascontiguousarray(arr)  # no copy when it already is
+    else:
+        out = np.zeros((arr.shape[0], 4, 4))
+        out[:, 3, 3] = 1.0
+        out[:, :3] = arr
+    if not np.isfinite(out).all():
         bad = int(np.flatnonzero(~np.all(np.isfinite(out), axis=(1, 2)))[0])
         raise ConfigError(f"{name}: expected finite values, got NaN/inf in camera {bad}")
     return out
