@@ -112,7 +112,7 @@ def boxes_from_mmdet3d(bbox_3d: np.ndarray) -> np.ndarray:
                        "bbox_3d", allow_nonfinite=True)
 
 
-#: Layouts of a plain (N, 7+) box array or tensor (docs/conventions.md, "Box conventions").
+#: Layouts of a plain (N, 7+) box array or tensor (docs/conventions.md, "mmdet3d's box conventions").
 BOX_CONVENTIONS = ("depthlabels", "mmdet3d", "mmdet3d-v0")
 
 
