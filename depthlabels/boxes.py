@@ -105,8 +105,9 @@ def boxes_from_annotations(
 def boxes_from_mmdet3d(bbox_3d: np.ndarray) -> np.ndarray:
     """mmdet3d info ``bbox_3d`` / ``gt_boxes`` rows ``[x, y, z, l, w, h, yaw, (vx, vy)]`` → (N, 7).
 
-    mmdet3d's nuScenes converter stores the gravity centre and the LiDAR-frame yaw (the
-    post-1.0 coordinate convention); extra columns (velocity) are dropped.
+    mmdet3d >= 1.0's nuScenes converter stores the gravity centre and the LiDAR-frame yaw;
+    extra columns (velocity) are dropped. Not for the bottom-centred tensor of a box object, nor
+    for 0.x rows: see :func:`boxes_from_convention` and ``data.mmdet3d.load_info_pkl(legacy_boxes=True)``.
     """
     return parse_boxes(np.asarray(bbox_3d, dtype=np.float64).reshape(-1, np.shape(bbox_3d)[-1] if np.size(bbox_3d) else 7),
                        "bbox_3d", allow_nonfinite=True)
