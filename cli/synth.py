@@ -25,8 +25,11 @@ from cli._options import library_errors_exit_2
 @click.option("--lidar", is_flag=True, help="Also write LIDAR_TOP .pcd.bin files.")
 @click.option("--images", is_flag=True, help="Also write 1600x900 camera JPEGs with the boxes drawn.")
 @click.option("--no-results", is_flag=True, help="Do not write OUT/results.json (noisy detections of the val scenes).")
+@click.option("--infos", is_flag=True,
+              help="Also write OUT/nuscenes_infos_{train,val}.pkl (mmdet3d v2) and *_legacy.pkl (docs/data.md).")
 @library_errors_exit_2
-def synth(out, scenes, samples, seed, version, val_scenes, boxes_per_sample, sweeps, lidar, images, no_results):
+def synth(out, scenes, samples, seed, version, val_scenes, boxes_per_sample, sweeps, lidar, images, no_results,
+          infos):
     """Write a synthetic nuScenes dataroot OUT that the official devkit loads.
 
     OUT/VERSION/*.json holds the 13 tables and splits.json, OUT/maps/ the map rasters and
@@ -36,9 +39,14 @@ def synth(out, scenes, samples, seed, version, val_scenes, boxes_per_sample, swe
 
     root = write_synthetic_dataset(
         out, scenes=scenes, samples=samples, seed=seed, version=version, lidar=lidar, images=images,
-        results=not no_results, boxes_per_sample=boxes_per_sample, sweeps=sweeps, val_scenes=val_scenes,
+        results=not no_results, boxes_per_sample=boxes_per_sample, sweeps=sweeps, val_scenes=val_scenes, infos=infos,
     )
     click.echo(f"dataroot: {root}")
     click.echo(f"tables:   {root / version}")
     if not no_results:
         click.echo(f"results:  {root / 'results.json'}")
+    if infos:
+        from depthlabels.data.synth import INFO_LAYOUTS, info_pkl_path
+
+        for layout in INFO_LAYOUTS:
+            click.echo(f"infos:    {', '.join(str(info_pkl_path(root, s, layout)) for s in ('train', 'val'))}")

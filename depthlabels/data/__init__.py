@@ -25,6 +25,10 @@ _LAZY = {
     "official_splits": "splits",
     "OFFICIAL_SPLITS": "splits",
     "load_info_pkl": "mmdet3d",
+    "InfoPkl": "mmdet3d",
+    "SampleSource": "source",
+    "open_source": "source",
+    "detect_version": "nuscenes",
     "unpickle_info": "info_pickle",
 }
 

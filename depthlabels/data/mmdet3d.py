@@ -27,10 +27,11 @@ Unpickling never imports mmdet3d (or anything else) and admits no object arrays:
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -40,7 +41,7 @@ from .gt_rules import keep_boxes, velocity_to_lidar
 from .info import CameraInfo, GTBoxes, LidarInfo, SampleInfo
 from .info_pickle import unpickle_info
 
-__all__ = ["load_info_pkl", "info_format", "MMDET3D_CLASSES"]
+__all__ = ["InfoPkl", "load_info_pkl", "info_format", "MMDET3D_CLASSES"]
 
 #: nuScenes camera images are all 1600 x 900; v2 pkls of dataset "nuscenes" without sizes use it.
 NUSCENES_IMAGE_SIZE = (900, 1600)
@@ -62,6 +63,110 @@ def info_format(obj: Any) -> str:
 
 
 # -- public reader -----------------------------------------------------------------------------------
+class InfoPkl:
+    """The samples of an info pkl, in the pkl's order, each converted to a :class:`SampleInfo` when read.
+
+    Parameters are those of :func:`load_info_pkl`. ``len()``, ``tokens``, ``sample(i)`` and
+    iteration; ``layout`` is ``"v2"``, ``"legacy"`` or ``"records"``; ``path`` the file (None
+    for an object). Test-split pkls (no GT fields) and samples without boxes give empty GT.
+
+    Raises
+    ------
+    DatasetError
+        In the constructor: an unreadable / unsafe pkl or an unknown layout; in ``sample``: a
+        missing or malformed field (named with the sample token), a camera without a known image size.
+    """
+
+    def __init__(
+        self,
+        source: str | Path | Any,
+        *,
+        data_root: str | Path | None = None,
+        classes: Sequence[str] | None = DETECTION_CLASSES,
+        min_points: int | None = 1,
+        image_size: tuple[int, int] | None = None,
+        legacy_boxes: bool = False,
+    ) -> None:
+        self.path = Path(source) if isinstance(source, (str, Path)) else None
+        self._where = str(source) if self.path is not None else "info object"
+        obj = unpickle_info(source) if self.path is not None else source
+        try:
+            self.layout = info_format(obj)
+        except DatasetError as exc:
+            raise DatasetError(f"{self._where}: {exc}") from None
+        options: dict[str, Any] = dict(data_root=data_root, classes=classes, min_points=min_points,
+                                       image_size=image_size)
+        if self.layout == "v2":
+            meta = obj.get("metainfo", {}) or {}
+            if image_size is None and str(meta.get("dataset", meta.get("DATASET", ""))).lower() == "nuscenes":
+                options["image_size"] = NUSCENES_IMAGE_SIZE
+            self._infos = _listed(obj["data_list"], self._where, "data_list")
+            options["prefix"] = _uses_data_prefix(self._infos, data_root)
+            self._convert = functools.partial(_from_v2, label_names=_label_names(meta), **options)
+            self._token_key = ("token", "sample_idx")
+        elif self.layout == "legacy":
+            meta = (obj.get("metadata", {}) or {}) if isinstance(obj, Mapping) else {}
+            if image_size is None and str(meta.get("version", "")).startswith("v1.0-"):
+                options["image_size"] = NUSCENES_IMAGE_SIZE
+            self._infos = _listed(obj["infos"] if isinstance(obj, Mapping) else obj, self._where, "infos")
+            self._convert = functools.partial(_from_legacy, legacy_boxes=legacy_boxes, **options)
+            self._token_key = ("token",)
+        else:
+            self._infos = _listed(obj, self._where, "samples")
+            self._convert = functools.partial(_from_records, **options)
+            self._token_key = ("sample_token",)
+
+    def __len__(self) -> int:
+        return len(self._infos)
+
+    @property
+    def tokens(self) -> list[str]:
+        """The sample tokens, in the pkl's order."""
+        return [self._token(i) for i in range(len(self._infos))]
+
+    def _token(self, index: int) -> str:
+        info = self._infos[index]
+        for key in self._token_key:
+            if isinstance(info, Mapping) and key in info:
+                return str(info[key])
+        raise DatasetError(f"{self._where}: sample #{index}: field {self._token_key[0]!r} missing")
+
+    def sample(self, index: int) -> SampleInfo:
+        """Sample ``index`` (in the pkl's order) as a :class:`SampleInfo`."""
+        info = self._infos[index]
+        if not isinstance(info, Mapping):
+            raise DatasetError(f"{self._where}: sample #{index}: expected a dict, got {type(info).__name__}")
+        try:
+            return self._convert(info)
+        except _MissingField as exc:
+            raise DatasetError(f"{self._where}: sample {exc.token!r}: field {exc.field!r} missing or malformed"
+                               f"{': ' + exc.detail if exc.detail else ''}") from None
+
+    def __iter__(self) -> Iterator[SampleInfo]:
+        return (self.sample(i) for i in range(len(self._infos)))
+
+
+def _uses_data_prefix(infos: list, data_root: str | Path | None) -> bool:
+    """mmdet3d >= 1.1 stores file names only, under its ``data_prefix`` ``samples/<channel>/``.
+
+    True unless there is no ``data_root`` or the first sample's LiDAR file lies directly in it
+    (a folder of loose files, such as mmdet3d's demo).
+    """
+    if data_root is None:
+        return False
+    try:
+        name = str(infos[0]["lidar_points"]["lidar_path"])
+    except (IndexError, KeyError, TypeError):
+        return True
+    return not (name and (Path(data_root) / name).is_file())
+
+
+def _listed(value: Any, where: str, field: str) -> list:
+    if not isinstance(value, (list, tuple)):
+        raise DatasetError(f"{where}: field {field!r}: expected a list of samples, got {type(value).__name__}")
+    return list(value)
+
+
 def load_info_pkl(
     source: str | Path | Any,
     *,
@@ -71,14 +176,16 @@ def load_info_pkl(
     image_size: tuple[int, int] | None = None,
     legacy_boxes: bool = False,
 ) -> list[SampleInfo]:
-    """Every sample of an info pkl as :class:`SampleInfo` (cameras in the pkl's order).
+    """Every sample of an info pkl as :class:`SampleInfo` (the pkl's order; cameras in the pkl's order).
 
     Parameters
     ----------
     source : str, Path or the unpickled object
-        The pkl (read with :func:`unpickle_info`) or what it holds.
+        The pkl (read with :func:`~depthlabels.data.info_pickle.unpickle_info`) or what it holds.
     data_root : str or Path, optional
-        Joined in front of the stored image / LiDAR paths.
+        Joined in front of the stored image / LiDAR paths. For mmdet3d v2 pkls, which store
+        file names only, a ``data_root`` with a ``samples/`` folder (a nuScenes dataroot) also
+        gets mmdet3d's ``data_prefix``: ``samples/<channel>/<name>``.
     classes : sequence of str or None
         Detection names to keep (default: the 10 nuScenes classes); None keeps all boxes,
         including ignored labels (detection name '').
@@ -99,28 +206,8 @@ def load_info_pkl(
         Unreadable / unsafe pkl, unknown layout, a missing field (named with the sample token),
         or a camera without a known image size.
     """
-    where = str(source) if isinstance(source, (str, Path)) else "info object"
-    obj = unpickle_info(source) if isinstance(source, (str, Path)) else source
-    kind = info_format(obj)
-    options = dict(data_root=data_root, classes=classes, min_points=min_points, image_size=image_size)
-    try:
-        if kind == "v2":
-            meta = obj.get("metainfo", {}) or {}
-            label_names = _label_names(meta)
-            if image_size is None and str(meta.get("dataset", meta.get("DATASET", ""))).lower() == "nuscenes":
-                options["image_size"] = NUSCENES_IMAGE_SIZE
-            return [_from_v2(info, label_names, **options) for info in obj["data_list"]]
-        infos = obj["infos"] if isinstance(obj, Mapping) else obj
-        if kind == "legacy":
-            meta = (obj.get("metadata", {}) or {}) if isinstance(obj, Mapping) else {}
-            if image_size is None and str(meta.get("version", "")).startswith("v1.0-"):
-                options["image_size"] = NUSCENES_IMAGE_SIZE
-            return [_from_legacy(info, legacy_boxes=legacy_boxes, **options) for info in infos]
-        return [_from_records(info, **options) for info in infos]
-    except _MissingField as exc:
-        raise DatasetError(f"{where}: sample {exc.token!r}: field {exc.field!r} missing or malformed"
-                           f"{': ' + exc.detail if exc.detail else ''}") from None
-
+    return list(InfoPkl(source, data_root=data_root, classes=classes, min_points=min_points,
+                        image_size=image_size, legacy_boxes=legacy_boxes))
 
 
 class _MissingField(Exception):
@@ -148,12 +235,31 @@ def _matrix(value: Any, shape: tuple[int, ...], token: str, field: str) -> np.nd
 
 def _label_names(meta: Mapping) -> tuple[str, ...]:
     cats = meta.get("categories")
-    if isinstance(cats, Mapping):
-        return tuple(name for name, _ in sorted(cats.items(), key=lambda kv: kv[1]))
+    if isinstance(cats, Mapping):  # name -> label; ignored names map to -1 (update_infos_to_v2 adds them)
+        labelled = {int(label): str(name) for name, label in cats.items() if int(label) >= 0}
+        return tuple(labelled.get(i, "") for i in range(max(labelled, default=-1) + 1))
     for key in ("classes", "CLASSES"):
         if meta.get(key) is not None:
             return tuple(meta[key])
     return MMDET3D_CLASSES
+
+
+def _boxes(value: Any, n: int, token: str, field: str) -> np.ndarray:
+    """(n, 7+) float64 boxes of a pkl field; (0, 7) when there are none."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise _MissingField(token, field, "expected (N, 7+) numbers") from None
+    if n == 0 and arr.size == 0:
+        return np.zeros((0, 7))
+    if arr.ndim != 2 or arr.shape[0] != n or arr.shape[1] < 7:
+        raise _MissingField(token, field, f"expected ({n}, 7+), got shape {arr.shape}")
+    return arr
+
+
+def _prefixed(name: str, channel: str, prefix: bool) -> str:
+    """mmdet3d's ``data_prefix`` for a bare file name: ``samples/<channel>/<name>``."""
+    return f"samples/{channel}/{name}" if prefix and name and "/" not in name else name
 
 
 def _join(data_root: str | Path | None, path: str) -> str:
@@ -177,7 +283,7 @@ def _micro(ts: Any) -> int:
 
 
 # -- v2 ----------------------------------------------------------------------------------------------
-def _from_v2(info, label_names, *, data_root, classes, min_points, image_size) -> SampleInfo:
+def _from_v2(info, *, label_names, data_root, classes, min_points, image_size, prefix) -> SampleInfo:
     from ..geometry import intrinsics_4x4
 
     token = str(info.get("token", info.get("sample_idx", "?")))
@@ -189,22 +295,23 @@ def _from_v2(info, label_names, *, data_root, classes, min_points, image_size) -
         lidar2cam = _matrix(cam["lidar2cam"], (4, 4), token, f"images.{channel}.lidar2cam")
         height, width = _size(cam, image_size, token, channel)
         cams.append(CameraInfo(
-            channel=channel, filename=_join(data_root, str(cam.get("img_path", ""))), width=width, height=height,
+            channel=channel, filename=_join(data_root, _prefixed(str(cam.get("img_path", "")), channel, prefix)),
+            width=width, height=height,
             intrinsic=k, lidar2cam=lidar2cam, lidar2img=intrinsics_4x4(k) @ lidar2cam,
             token=str(cam.get("sample_data_token", "")), timestamp=_micro(cam.get("timestamp", 0)),
         ))
     points = _get(info, "lidar_points", token)
     lidar = LidarInfo(
-        filename=_join(data_root, str(points.get("lidar_path", ""))),
+        filename=_join(data_root, _prefixed(str(points.get("lidar_path", "")), "LIDAR_TOP", prefix)),
         lidar2ego=_matrix(_get(points, "lidar2ego", token, "lidar_points.lidar2ego"), (4, 4), token,
                           "lidar_points.lidar2ego"),
         ego2global=_matrix(_get(info, "ego2global", token), (4, 4), token, "ego2global"),
         timestamp=_micro(info.get("timestamp", 0)),
     )
-    instances = info.get("instances", []) or []
+    instances = info.get("instances", []) or []  # a test-split pkl has none
     n = len(instances)
-    boxes = np.array([_get(ins, "bbox_3d", token, f"instances[{i}].bbox_3d") for i, ins in enumerate(instances)],
-                     dtype=np.float64).reshape(n, -1)
+    boxes = _boxes([_get(ins, "bbox_3d", token, f"instances[{i}].bbox_3d") for i, ins in enumerate(instances)],
+                   n, token, "instances[].bbox_3d")
     labels = [int(ins.get("bbox_label_3d", ins.get("bbox_label", -1))) for ins in instances]
     detection = [label_names[lab] if 0 <= lab < len(label_names) else "" for lab in labels]
     has_points = n > 0 and all("num_lidar_pts" in ins for ins in instances)
@@ -264,11 +371,9 @@ def _from_legacy(info, *, data_root, classes, min_points, image_size, legacy_box
     lidar = LidarInfo(filename=_join(data_root, str(info.get("lidar_path", ""))),
                       lidar2ego=_pose(info, "lidar2ego", token), ego2global=_pose(info, "ego2global", token),
                       timestamp=_micro(info.get("timestamp", 0)))
-    names = [str(x) for x in info.get("gt_names", [])]
+    names = [str(x) for x in info.get("gt_names", [])]  # a test-split pkl has no GT fields
     n = len(names)
-    raw = np.asarray(info.get("gt_boxes", np.zeros((0, 7))), dtype=np.float64).reshape(n, -1)
-    if raw.shape[1] < 7:
-        raise _MissingField(token, "gt_boxes", f"expected (N, 7+), got {raw.shape}")
+    raw = _boxes(info.get("gt_boxes", np.zeros((0, 7))), n, token, "gt_boxes")
     boxes = raw[:, :7].copy()
     if legacy_boxes:  # mmdet3d 0.x: [x, y, z, w, l, h, -yaw - pi/2]
         boxes[:, 3:6] = raw[:, [4, 3, 5]]

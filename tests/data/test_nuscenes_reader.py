@@ -148,8 +148,8 @@ def test_velocities_match_devkit_box_velocity_bitwise(parity_case):
             if ann["velocity"] == "error":
                 # the devkit raises KeyError on a link to an absent annotation; we treat it as absent
                 a = tables.get("sample_annotation", ann["token"])
-                assert not (a["prev"] in tables._index["sample_annotation"] or a["next"] in
-                            tables._index["sample_annotation"])
+                assert not (a["prev"] in tables.rows("sample_annotation") or a["next"] in
+                            tables.rows("sample_annotation"))
                 assert np.all(np.isnan(ours))
                 continue
             np.testing.assert_array_equal(ours, np.array(ann["velocity"], dtype=np.float64))

@@ -35,6 +35,7 @@ from ._dataset import (
     write_synthetic_dataset,
     write_tables,
 )
+from ._infos import INFO_LAYOUTS, info_pkl_path, write_info_pkls
 
 __all__ = [
     "VERSIONS",
@@ -47,5 +48,8 @@ __all__ = [
     "write_sensor_files",
     "write_synthetic_dataset",
     "annotation_velocities",
+    "write_info_pkls",
+    "info_pkl_path",
+    "INFO_LAYOUTS",
     "TABLE_NAMES",
 ]

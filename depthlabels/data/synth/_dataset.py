@@ -12,6 +12,7 @@ import numpy as np
 
 from ...errors import ConfigError
 from ._constants import CAMERAS, LIDAR, RADAR
+from ._infos import write_info_pkls
 from ._results import DetectionNoise, annotation_velocities, make_results
 from ._tables import TABLE_NAMES, map_records, scene_tables, static_tables
 from ._world import simulate_scene
@@ -322,12 +323,14 @@ def write_synthetic_dataset(
     boxes_per_sample: float = 30.0,
     sweeps: int = 1,
     val_scenes: int | None = None,
+    infos: bool = False,
 ) -> Path:
-    """Write a synthetic nuScenes dataroot (see the module docstring for the layout).
+    """Write a synthetic nuScenes dataroot (see the package docstring for the layout).
 
     Parameters are those of :func:`synthetic_tables`, plus ``lidar`` / ``images`` (write the
-    sensor files, :func:`write_sensor_files`) and ``results`` (write ``OUT/results.json``, the
-    noisy detections of the val scenes, :func:`synthetic_results`).
+    sensor files, :func:`write_sensor_files`), ``results`` (write ``OUT/results.json``, the
+    noisy detections of the val scenes, :func:`synthetic_results`) and ``infos`` (write the
+    train / val info pkls in mmdet3d's v2 and legacy layouts, :func:`write_info_pkls`).
 
     Returns
     -------
@@ -342,5 +345,7 @@ def write_synthetic_dataset(
         write_sensor_files(out, dataset, lidar=lidar, images=images)
     if results:
         write_results(out / "results.json", synthetic_results(dataset))
+    if infos:
+        write_info_pkls(out, dataset.version, dataset.splits)
     logger.info("wrote synthetic %s dataset with %d scenes to %s", version, scenes, out)
     return out
