@@ -6,6 +6,7 @@ memory (``ru_maxrss``) of each, and their ratios::
 
     .venv/bin/python benchmarks/load_tables.py                      # 150 scenes x 40 samples
     .venv/bin/python benchmarks/load_tables.py --scenes 20 --repeat 1
+    .venv/bin/python benchmarks/load_tables.py --scenes 850 --repeat 1   # trainval size: 34,000 samples
 
 Time is the constructor only (imports excluded), wall and CPU (the CPU time is the fairer
 number on a shared machine). Peak memory is reported as the process's whole peak and as the
@@ -130,6 +131,9 @@ def main() -> None:
     print(f"ratio devkit / ours: wall time {s_dev / s_ours:.2f}x, cpu time {c_dev / c_ours:.2f}x, "
           f"peak memory {m_dev / m_ours:.2f}x, peak memory above imports {g_dev / g_ours:.2f}x "
           f"(median of {args.repeat})")
+    # the targets of issue 11: faster than the devkit, at most half its memory
+    print(f"time:   devkit / ours = {s_dev / s_ours:.2f}x wall, {c_dev / c_ours:.2f}x cpu (target > 1)")
+    print(f"memory: ours / devkit = {m_ours / m_dev:.2f} of its peak (target <= 0.5)")
 
 
 if __name__ == "__main__":

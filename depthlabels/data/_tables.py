@@ -233,21 +233,56 @@ def decode_table_filtered(path: Path, name: str, probe: type,
 
     ``keep`` may also be a set of tokens: keep the records whose ``token`` is in it.
 
-    A first pass decodes every record as the small ``probe`` Struct (e.g. only
-    ``is_key_frame``) and, alongside, as a raw byte slice; the second pass decodes only the
-    kept slices with the table's schema. The dropped records (the non-keyframe ``sample_data``
-    and their ego poses, ~85% of trainval's 2.6M each) are never built. Errors are those of
+    The file is read in pieces of whole records (as :func:`decode_chunks` cuts it), so it is
+    never in memory at once. Each piece is decoded as the small ``probe`` Struct (e.g. only
+    ``is_key_frame``) and, alongside, as raw byte slices; only the kept slices are decoded
+    with the table's schema. The dropped records (the non-keyframe ``sample_data`` and their
+    ego poses, ~85% of trainval's 2.6M each) are never built. A file that cannot be cut, is not
+    strict JSON or has a bad record is decoded whole, exactly. Errors are those of
     :func:`decode_table`.
     """
-    with _nesting_guard(path, name):
-        return _decode_filtered(path, name, probe, keep)
-
-
-def _decode_filtered(path: Path, name: str, probe: type,
-                     keep: Union[Callable[[Any], bool], set, frozenset]) -> list[Any]:
     tokens = keep if isinstance(keep, (set, frozenset)) else None
     if tokens is not None:
         keep = lambda record: record.token in tokens  # noqa: E731
+    with _nesting_guard(path, name):
+        records = _decode_filtered_pieces(path, name, probe, keep, tokens)
+        return records if records is not None else _decode_filtered(path, name, probe, keep, tokens)
+
+
+def _decode_filtered_pieces(path: Path, name: str, probe: type, keep: Callable[[Any], bool],
+                            tokens: Union[set, frozenset, None]) -> Union[list[Any], None]:
+    """:func:`decode_table_filtered` piece by piece; None when the exact path must decide."""
+    probe_decoder = msgspec.json.Decoder(list[probe])
+    decoder = _decoder(name)
+    out: list[Any] = []
+    pieces = _pieces(path, name)
+    try:
+        for piece in pieces:
+            if piece is None:
+                return None
+            try:
+                probes = probe_decoder.decode(piece)
+                if tokens is not None:
+                    flags = list(map(tokens.__contains__, map(attrgetter("token"), probes)))
+                else:
+                    flags = list(map(keep, probes))
+                del probes
+                if all(flags):
+                    out.extend(decoder.decode(piece))
+                elif any(flags):
+                    raws = _RAW_LIST.decode(piece)
+                    out.extend(decoder.decode(b"[" + b",".join(r for r, f in zip(raws, flags) if f) + b"]"))
+                    del raws
+            except msgspec.DecodeError:  # (ValidationError too) a bad record, a bad cut, not strict JSON
+                return None
+        return out
+    finally:
+        pieces.close()
+
+
+def _decode_filtered(path: Path, name: str, probe: type, keep: Callable[[Any], bool],
+                     tokens: Union[set, frozenset, None]) -> list[Any]:
+    """:func:`decode_table_filtered` on the whole file (its exact errors)."""
     data = _read(path, name)
     try:
         probes = msgspec.json.decode(data, type=list[probe])

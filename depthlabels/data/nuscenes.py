@@ -14,6 +14,8 @@ Differences from ``nuscenes.NuScenes`` (all documented in docs/data.md):
   the poses those keyframes reference; records keep only the fields of
   :mod:`depthlabels.data._tables`' schemas (plus ``channel`` / ``sensor_modality`` on
   ``sample_data`` records, as the devkit adds).
+* ``sample_annotation`` is held as columns (:mod:`depthlabels.data._annotations`, ~1/9 of the
+  memory of records); its records are rebuilt when asked for.
 * ``prev`` / ``next`` links (of samples and annotations) that point to records absent from the
   table, as in cut-down subsets such as the Lyft fixture, are chain ends: ``box_velocity`` then
   behaves as if the link were empty, where the devkit raises ``KeyError``.
@@ -36,6 +38,7 @@ import numpy as np
 from ..errors import DatasetError
 from .gt_rules import box_velocities
 from .splits import ALL_SAMPLES, resolve_split
+from ._annotations import AnnotationColumns
 from ._tables import (
     TABLE_NAMES,
     Int64,
@@ -232,8 +235,13 @@ class NuScenesTables:
             self._index["ego_pose"] = self._indexed("ego_pose", decode_table_filtered(
                 self.table_path("ego_pose"), "ego_pose", TokenOnly, used_poses))
         for name in TABLE_NAMES:
-            if name not in self._index and name in self._wanted:
+            if name not in self._index and name in self._wanted and name != "sample_annotation":
                 self._index[name] = self._indexed(name, decode_table(self.table_path(name), name))
+        self._annotations: AnnotationColumns | None = None
+        if "sample_annotation" in self._wanted:  # columns, not records (see _annotations.py)
+            self._annotations = AnnotationColumns(
+                self.table_path("sample_annotation"), list(self._index["sample"]), list(self._index["instance"]),
+                list(self._index["visibility"]), list(self._index["attribute"]))
 
     def _indexed(self, name: str, records: list[Any]) -> dict[str, Any]:
         index = dict(zip(map(_TOKEN, records), records))
@@ -248,7 +256,7 @@ class NuScenesTables:
     # -- validation -------------------------------------------------------------------------
     def _check_references(self) -> None:
         for table, field, target in _REFERENCES:
-            if table not in self._index or target not in self._index:
+            if table not in self._index or target not in self._index:  # (sample_annotation: in its columns)
                 continue
             records = self._index[table].values()
             targets = self._index[target]
@@ -264,26 +272,9 @@ class NuScenesTables:
                         self.table_path(table), r.token, field,
                         f"points to {target} {value!r}, which is not in {self.table_path(target).name}",
                     )
-        if "sample_annotation" not in self._index:
-            return
-        # attribute_tokens is a list of references (attribute is loaded with sample_annotation)
-        attributes = self._index["attribute"]
-        anns = self._index["sample_annotation"]
-        used = set().union(*map(attrgetter("attribute_tokens"), anns.values()))
-        if not used.issubset(attributes.keys()):
-            for ann in anns.values():
-                for tok in ann.attribute_tokens:
-                    if tok not in attributes:
-                        raise record_error(
-                            self.table_path("sample_annotation"), ann.token, "attribute_tokens",
-                            f"points to attribute {tok!r}, which is not in attribute.json",
-                        )
-        links = set(map(attrgetter("prev"), anns.values())) | set(map(attrgetter("next"), anns.values()))
-        links.discard("")
-        cut = len(links.difference(anns.keys()))
-        if cut:
+        if self._annotations is not None and self._annotations.absent_links:
             log.info("%s: %d prev/next links point to annotations absent from the table; "
-                     "treated as chain ends", self.table_path("sample_annotation"), cut)
+                     "treated as chain ends", self.table_path("sample_annotation"), self._annotations.absent_links)
 
     def _decorate_sample_data(self) -> None:
         calibs = self._index["calibrated_sensor"]
@@ -328,13 +319,7 @@ class NuScenesTables:
         for sd in self._index["sample_data"].values():
             if sd.is_key_frame:
                 self._sample_data_of[sd.sample_token][sd.channel] = sd  # last wins, as in the devkit
-        self._anns_of: dict[str, list[Any]]
-        if "sample_annotation" in self._index:
-            self._anns_of = {t: [] for t in samples}
-            for ann in self._index["sample_annotation"].values():
-                self._anns_of[ann.sample_token].append(ann)
-        else:  # any per-sample annotation read (e.g. load_sample) names the missing table
-            self._anns_of = _NotLoaded(self.table_path("sample_annotation"))
+        self._sample_stamp = np.array([s.timestamp for s in samples.values()])  # (int µs; float for Lyft)
         scenes = self._index["scene"]
         self._samples_of_scene: dict[str, list[Any]] = {t: [] for t in scenes}
         for s in samples.values():
@@ -372,6 +357,8 @@ class NuScenesTables:
     # that reads many of them, and dicts (shallow copies) for everything else.
     def _table_index(self, table: str) -> dict[str, Any]:
         index = self._index.get(table)
+        if index is None and table == "sample_annotation" and self._annotations is not None:
+            raise AssertionError("sample_annotation is held as columns")  # pragma: no cover - callers check
         if index is None:
             if table in TABLE_NAMES:
                 raise DatasetError(f"{self.table_path(table)}: table {table!r} was not loaded (tables=...)")
@@ -386,8 +373,11 @@ class NuScenesTables:
         DatasetError
             Unknown or not loaded table, or no record with that token (the message names both).
         """
-        index = self._table_index(table)
-        record = index.get(token)
+        if table == "sample_annotation":
+            row = self._annotation_columns().row(token)
+            record = self._annotations.record(row) if row >= 0 else None
+        else:
+            record = self._table_index(table).get(token)
         if record is None:
             extra = ""
             if table == "sample_data" and self.keyframes_only:
@@ -403,14 +393,22 @@ class NuScenesTables:
 
     def table(self, name: str) -> list[dict[str, Any]]:
         """All records of table ``name`` as dicts, in file order (built on each call: O(n))."""
-        return [_asdict(r) for r in self._table_index(name).values()]
+        return [_asdict(r) for r in self.records(name)]
 
-    def records(self, name: str) -> ValuesView[Any]:
-        """All records of table ``name``, in file order (row order), without copies: a read-only view. O(1)."""
+    def records(self, name: str) -> Sequence[Any] | ValuesView[Any]:
+        """All records of table ``name``, in file order (row order), without copies: a read-only view. O(1).
+
+        ``sample_annotation`` is held as columns: its view rebuilds each record when it is
+        reached (prefer :meth:`annotation_records` and :meth:`annotation_columns`).
+        """
+        if name == "sample_annotation":
+            return self._annotation_columns().records()
         return self._table_index(name).values()
 
     def rows(self, name: str) -> Mapping[str, int]:
         """Token -> row (the position in :meth:`records`) of table ``name``; built once, read-only."""
+        if name == "sample_annotation":
+            return self._annotation_columns().token_rows()
         rows = self._rows.get(name)
         if rows is None:
             rows = self._rows[name] = MappingProxyType(dict(zip(self._table_index(name), itertools.count())))
@@ -418,11 +416,24 @@ class NuScenesTables:
 
     def has_record(self, table: str, token: str) -> bool:
         """Whether the loaded ``table`` has a record with ``token``."""
+        if table == "sample_annotation":
+            return self._annotation_columns().row(token) >= 0
         return token in self._table_index(table)
+
+    def annotation_columns(self) -> AnnotationColumns:
+        """``sample_annotation`` as the reader holds it: columns (see :mod:`depthlabels.data._annotations`)."""
+        return self._annotation_columns()
+
+    def _annotation_columns(self) -> AnnotationColumns:
+        if self._annotations is None:
+            raise DatasetError(f"{self.table_path('sample_annotation')}: table 'sample_annotation' was not loaded "
+                               "(tables=...)")
+        return self._annotations
 
     def loaded_tables(self) -> tuple[str, ...]:
         """Names of the tables this reader loaded (all 13 unless ``tables=`` was given)."""
-        return tuple(name for name in TABLE_NAMES if name in self._index)
+        return tuple(name for name in TABLE_NAMES
+                     if name in self._index or (name == "sample_annotation" and self._annotations is not None))
 
     def decode_chunks(self, name: str, struct: type, chunk: int = 4096) -> Iterator[list[Any]]:
         """Decode table ``name`` from its file, a chunk of ``struct`` records at a time, in file order.
@@ -440,7 +451,7 @@ class NuScenesTables:
 
     def __repr__(self) -> str:
         return (f"NuScenesTables({str(self.dataroot)!r}, {self.version!r}: {len(self._index['scene'])} scenes, "
-                f"{len(self._index['sample'])} samples, {len(self._index.get('sample_annotation', ()))} annotations)")
+                f"{len(self._index['sample'])} samples, {len(self._annotations or ())} annotations)")
 
     def channels(self) -> tuple[str, ...]:
         """Camera channels of the dataset (``sensor.modality == 'camera'``), nuScenes order first."""
@@ -484,10 +495,10 @@ class NuScenesTables:
         return out
 
     def annotation_records(self, sample_token: str) -> list[Any]:
-        """The sample's ``sample_annotation`` records (read-only Structs), in table order; the reader's own list."""
+        """The sample's ``sample_annotation`` records (Structs rebuilt from the columns), in table order."""
         self.record("sample", sample_token)
-        self._table_index("sample_annotation")
-        return self._anns_of[sample_token]
+        columns = self._annotation_columns()
+        return [columns.record(int(r)) for r in columns.rows_of_sample(self.rows("sample")[sample_token])]
 
     def sample_annotations(self, sample_token: str) -> list[dict[str, Any]]:
         """:meth:`annotation_records` as dicts (as the devkit's ``anns``)."""
@@ -545,41 +556,21 @@ class NuScenesTables:
 
     def annotation_velocities(self, anns: Sequence[Any], max_time_diff: float = 1.5) -> np.ndarray:
         """:meth:`box_velocity` of annotation records (from :meth:`annotation_records`): (N, 3) float64 m/s."""
-        index = self._table_index("sample_annotation")
-        rows = list(anns)
-        n = len(rows)
-        links = {"prev": [-1] * n, "next": [-1] * n}
-        for i in range(n):
-            for field, row_of in links.items():
-                token = getattr(rows[i], field)
-                if token != "" and token in index:
-                    row_of[i] = len(rows)
-                    rows.append(index[token])
-        pad = [-1] * (len(rows) - n)
-        samples = self._index["sample"]
-        path = self.table_path("sample_annotation")
-        for r in rows:
-            if len(r.translation) != 3:
-                raise record_error(path, r.token, "translation", f"expected 3 numbers, got {r.translation!r}")
+        columns = self._annotation_columns()
+        rows = columns.find([a.token for a in anns]).astype(np.int64)
+        m = rows.size
+        # the rows, then their previous and next annotations, as one small table for box_velocities
+        prev, nxt = columns.prev[rows].astype(np.int64), columns.next[rows].astype(np.int64)
+        table = np.concatenate([rows, np.maximum(prev, 0), np.maximum(nxt, 0)])
+        none = np.full(2 * m, -1, dtype=np.int64)
         velocity = box_velocities(
-            np.array(links["prev"] + pad, dtype=np.int64), np.array(links["next"] + pad, dtype=np.int64),
-            np.array([samples[r.sample_token].timestamp for r in rows]),
-            np.array([r.translation for r in rows], dtype=np.float64).reshape(-1, 3), max_time_diff)
-        return velocity[:n]
+            np.concatenate([np.where(prev >= 0, m + np.arange(m), -1), none]),
+            np.concatenate([np.where(nxt >= 0, 2 * m + np.arange(m), -1), none]),
+            self._sample_stamp[columns.sample[table]], columns.translation[table], max_time_diff)
+        return velocity[:m]
 
 
 _TOKEN = attrgetter("token")
-
-
-class _NotLoaded(dict):
-    """Stands for the per-sample annotation index of a reader loaded without ``sample_annotation``."""
-
-    def __init__(self, path: Path) -> None:
-        super().__init__()
-        self.path = path
-
-    def __missing__(self, key: str) -> Any:
-        raise DatasetError(f"{self.path}: table 'sample_annotation' was not loaded (tables=...)")
 
 
 # -- record checks (constructor) ---------------------------------------------------------------

@@ -88,3 +88,27 @@ def test_no_reader_uses_a_private_of_the_tables():
     offenders = [use for path in sorted(PACKAGE.rglob("*.py")) if path.name != "nuscenes.py"
                  for use in _private_uses(path)]
     assert offenders == []
+
+
+def test_annotation_columns_rebuild_the_decoded_records(tmp_path):
+    from depthlabels.data._tables import decode_table
+    from tests.data._tiny_dataroot import tiny_tables, write_tables
+
+    tables = tiny_tables()
+    anns = tables["sample_annotation"]
+    anns[0]["attribute_tokens"] = ["attr-0", "attr-1"]  # kept beside the columns
+    anns[1]["size"] = [1.0, 2.0]  # a wrong length, reported when the sample is loaded
+    anns[2]["next"] = "ann-gone"  # a link to an absent annotation
+    anns[3]["visibility_token"] = ""
+    root = write_tables(tmp_path, tables)
+    reader = NuScenesTables(root, TINY_VERSION)
+    decoded = decode_table(reader.table_path("sample_annotation"), "sample_annotation")
+    rebuilt = list(reader.records("sample_annotation"))
+    assert rebuilt == decoded  # every field, in file order
+    assert reader.record("sample_annotation", decoded[2].token).next == "ann-gone"
+    columns = reader.annotation_columns()
+    assert columns.next[2] == -1 and columns.translation.shape == (len(decoded), 3)
+    rows = reader.rows("sample_annotation")
+    assert len(rows) == len(decoded) and rows[decoded[5].token] == 5 and "ann-gone" not in rows
+    for token in reader.sample_tokens():
+        assert reader.annotation_records(token) == [a for a in decoded if a.sample_token == token]
