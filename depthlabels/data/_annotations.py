@@ -2,8 +2,9 @@
 
 The table is the largest the tools read (1.1 M records in trainval). As decoded records
 (``msgspec.Struct`` with six token strings and three tuples of floats) it takes ~1.3 kB per
-annotation; as columns ~150 B: tokens as one fixed-width bytes array (sorted copy for lookups,
-no dict), references as int32 rows into the tables they point to, the box as float64 arrays.
+annotation; as columns ~160 B: tokens as one fixed-width bytes array (found through a sorted
+array of their hashes, no dict), references as int32 rows into the tables they point to, the
+box as float64 arrays.
 The file is decoded a chunk at a time (:func:`~depthlabels.data._tables.decode_chunks`), so
 neither the file nor the records exist at once. A record is rebuilt, as the schema's
 :class:`~depthlabels.data._tables.SampleAnnotation`, when one is asked for.
@@ -95,7 +96,7 @@ class AnnotationColumns:
         lookups = {field: {token: i for i, token in enumerate(tokens)} for field, tokens in self._targets.items()}
         lookups["visibility_token"][""] = -1  # no visibility (Lyft)
         parts: dict[str, list[np.ndarray]] = {name: [] for name in (
-            "token", "sample", "instance", "visibility", "attribute", "prev_token", "next_token", "translation",
+            "token", "hash", "prev_hash", "next_hash", "sample", "instance", "visibility", "attribute", "prev_token", "next_token", "translation",
             "size", "rotation", "num_lidar_pts", "num_radar_pts")}
         self._odd: dict[int, dict[str, Any]] = {}  # row -> fields the columns cannot hold
         first = 0
@@ -116,7 +117,9 @@ class AnnotationColumns:
 
     def _add(self, records: list, first: int, parts: dict[str, list], lookups: dict[str, dict]) -> None:
         n = len(records)
-        parts["token"].append(_encoded(list(map(attrgetter("token"), records))))
+        tokens = list(map(attrgetter("token"), records))
+        parts["token"].append(_encoded(tokens))
+        parts["hash"].append(np.fromiter(map(hash, tokens), dtype=np.int64, count=n))
         parts["sample"].append(self._rows(records, "sample_token", lookups["sample_token"], "sample"))
         parts["instance"].append(self._rows(records, "instance_token", lookups["instance_token"], "instance"))
         parts["visibility"].append(self._rows(records, "visibility_token", lookups["visibility_token"],
@@ -135,7 +138,9 @@ class AnnotationColumns:
                 self._odd.setdefault(first + i, {})["attribute_tokens"] = tokens
         parts["attribute"].append(attribute)
         for column in ("prev", "next"):
-            parts[f"{column}_token"].append(_encoded(list(map(attrgetter(column), records))))
+            links = list(map(attrgetter(column), records))
+            parts[f"{column}_token"].append(_encoded(links))
+            parts[f"{column}_hash"].append(np.fromiter(map(hash, links), dtype=np.int64, count=n))
         for field, width in _WIDTHS.items():
             values = list(map(attrgetter(field), records))
             if (np.fromiter(map(len, values), dtype=np.int64, count=n) == width).all():
@@ -158,17 +163,21 @@ class AnnotationColumns:
             return np.concatenate(chunks) if chunks else empty
 
         self.tokens = joined("token", np.zeros(0, dtype="S1"))
-        self._order = np.argsort(self.tokens, kind="stable").astype(np.int32)
-        self._sorted = self.tokens[self._order]
-        if n > 1:
-            same = np.flatnonzero(self._sorted[1:] == self._sorted[:-1])
-            if same.size:
-                raise record_error(self.path, self._sorted[same[0]].decode(), "token", "duplicate token")
+        hashes = joined("hash", np.zeros(0, dtype=np.int64))
+        self._order = np.argsort(hashes, kind="stable").astype(np.int32)
+        self._sorted_hash = hashes[self._order]
+        del hashes
+        same = np.flatnonzero(self._sorted_hash[1:] == self._sorted_hash[:-1])
+        for i in same.tolist():  # equal hashes: the same token, or (rarely) a collision
+            a, b = self.tokens[self._order[i]], self.tokens[self._order[i + 1]]
+            if a == b:
+                raise record_error(self.path, a.decode(), "token", "duplicate token")
         for name in ("sample", "instance", "visibility", "attribute"):
             setattr(self, name, joined(name, np.zeros(0, dtype=np.int32)))
         for column in ("prev", "next"):
             links = joined(f"{column}_token", np.zeros(0, dtype="S1"))
-            rows = np.where(links == b"", -1, self.find(links)).astype(np.int32)
+            rows = np.where(links == b"", -1, self._find(joined(f"{column}_hash", np.zeros(0, np.int64)), links))
+            rows = rows.astype(np.int32)
             absent = np.flatnonzero((rows < 0) & (links != b""))
             for i in absent.tolist():
                 self._odd.setdefault(i, {})[column] = links[i].decode()
@@ -186,14 +195,31 @@ class AnnotationColumns:
     def __len__(self) -> int:
         return len(self.tokens)
 
-    def find(self, tokens: np.ndarray | Sequence[str]) -> np.ndarray:
-        """(K,) int32 rows of ``tokens`` (str or bytes); -1 where a token is not in the table."""
-        keys = tokens if isinstance(tokens, np.ndarray) else _encoded([str(t) for t in tokens])
-        if len(self._sorted) == 0 or len(keys) == 0:
+    def find(self, tokens: Sequence[str]) -> np.ndarray:
+        """(K,) int32 rows of ``tokens``; -1 where a token is not in the table."""
+        tokens = [str(t) for t in tokens]
+        return self._find(np.fromiter(map(hash, tokens), dtype=np.int64, count=len(tokens)), _encoded(tokens))
+
+    def _find(self, hashes: np.ndarray, keys: np.ndarray) -> np.ndarray:
+        """Rows of the tokens ``keys`` (bytes) whose ``hash()`` of the str is ``hashes``; -1 absent."""
+        size = len(self._sorted_hash)
+        if size == 0 or len(keys) == 0:
             return np.full(len(keys), -1, dtype=np.int32)
-        at = np.minimum(np.searchsorted(self._sorted, keys), len(self._sorted) - 1)
-        found = self._sorted[at] == keys
-        return np.where(found, self._order[at], -1).astype(np.int32)
+        at = np.searchsorted(self._sorted_hash, hashes)
+        clipped = np.minimum(at, size - 1)
+        rows = self._order[clipped]
+        same_hash = (at < size) & (self._sorted_hash[clipped] == hashes)
+        found = same_hash & (self.tokens[rows] == keys)
+        out = np.where(found, rows, -1).astype(np.int32)
+        # a hash shared by several tokens: the first one found may be another token, look along the run
+        for i in np.flatnonzero(same_hash & ~found).tolist():
+            j = int(at[i])
+            while j < size and self._sorted_hash[j] == hashes[i]:
+                if self.tokens[self._order[j]] == keys[i]:
+                    out[i] = self._order[j]
+                    break
+                j += 1
+        return out
 
     def row(self, token: str) -> int:
         """Row of ``token``; -1 when absent."""

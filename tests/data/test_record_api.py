@@ -112,3 +112,31 @@ def test_annotation_columns_rebuild_the_decoded_records(tmp_path):
     assert len(rows) == len(decoded) and rows[decoded[5].token] == 5 and "ann-gone" not in rows
     for token in reader.sample_tokens():
         assert reader.annotation_records(token) == [a for a in decoded if a.sample_token == token]
+
+
+def test_annotation_lookup_survives_hash_collisions(tmp_path, monkeypatch):
+    import depthlabels.data._annotations as annotations
+
+    root = write_tiny_dataroot(tmp_path / "root")
+    honest = NuScenesTables(root, TINY_VERSION)
+    records = list(honest.records("sample_annotation"))
+    tokens = [a.token for a in records]
+    velocities = honest.box_velocities(tokens)
+    monkeypatch.setattr(annotations, "hash", lambda text: len(text) % 2, raising=False)  # everything collides
+    colliding = NuScenesTables(root, TINY_VERSION)
+    assert list(colliding.records("sample_annotation")) == records
+    assert colliding.annotation_columns().find(tokens + ["absent"]).tolist() == list(range(len(tokens))) + [-1]
+    np.testing.assert_array_equal(colliding.box_velocities(tokens), velocities)
+
+
+def test_duplicate_and_dangling_annotations_are_refused(tmp_path):
+    from tests.data._tiny_dataroot import tiny_tables, write_tables
+
+    tables = tiny_tables()
+    tables["sample_annotation"][3]["token"] = tables["sample_annotation"][1]["token"]
+    with pytest.raises(DatasetError, match=r"sample_annotation\.json: record 'ann-1': field 'token': duplicate"):
+        NuScenesTables(write_tables(tmp_path / "a", tables), TINY_VERSION)
+    tables = tiny_tables()
+    tables["sample_annotation"][2]["instance_token"] = "inst-x"
+    with pytest.raises(DatasetError, match=r"record 'ann-2': field 'instance_token': points to instance 'inst-x'"):
+        NuScenesTables(write_tables(tmp_path / "b", tables), TINY_VERSION)
