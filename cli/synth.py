@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import click
 
-from cli._options import library_errors_exit_2
-
 
 @click.command("synth")
 @click.argument("out", type=click.Path(file_okay=False, writable=True))
@@ -27,7 +25,6 @@ from cli._options import library_errors_exit_2
 @click.option("--no-results", is_flag=True, help="Do not write OUT/results.json (noisy detections of the val scenes).")
 @click.option("--infos", is_flag=True,
               help="Also write OUT/nuscenes_infos_{train,val}.pkl (mmdet3d v2) and *_legacy.pkl (docs/data.md).")
-@library_errors_exit_2
 def synth(out, scenes, samples, seed, version, val_scenes, boxes_per_sample, sweeps, lidar, images, no_results,
           infos):
     """Write a synthetic nuScenes dataroot OUT that the official devkit loads.

@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 import depthlabels as dl
-from cli.main import cli
+from depthlabels.cli.main import cli
 from tests.store.conftest import TARGETS, VERSION, assert_same_arrays
 
 SUMMARY = re.compile(
@@ -48,7 +48,7 @@ def test_precompute_command_matches_the_library(synth_root, serial_store, tmp_pa
 def test_progress_bar_follows_the_reports(monkeypatch):
     import io
 
-    from cli.precompute import _ProgressBar
+    from depthlabels.cli.precompute import _ProgressBar
 
     stream = io.StringIO()
     monkeypatch.setattr("sys.stderr", stream)
@@ -134,13 +134,14 @@ def test_show_writes_a_montage(image_store, tmp_path):
     root, store_path = image_store
     store = dl.open_targets(store_path)
     token = store.sample_tokens[0]
-    blank = invoke("show", store_path, "--sample", token, "--out", tmp_path / "blank.png")
+    blank = invoke("show", store_path, "--sample", token, "--no-images", "--out", tmp_path / "blank.png")
     assert blank.exit_code == 0, blank.output
     assert f"sample {token}: {len(store.boxes(0)['camera'])} boxes, 0/6 camera images" in blank.output
     framed = invoke("show", store_path, "--sample", "0", "--dataroot", root, "--out", tmp_path / "img.png")
     assert framed.exit_code == 0 and "6/6 camera images" in framed.output, framed.output
     a, b = cv2.imread(str(tmp_path / "blank.png")), cv2.imread(str(tmp_path / "img.png"))
-    assert a.shape == b.shape == (2 * 45, 3 * 88, 3)  # 2 rows x 3 tiles of 90x176 at scale 0.5
+    assert a.shape == b.shape == (2 * 45 + 44, 3 * 88, 3)  # 2 rows x 3 tiles of 90x176 at scale 0.5, the legend
+    a, b = a[:90], b[:90]  # the tiles
     background = (a == 40).all(axis=2)  # the blank canvas where no depth and no box is drawn
     assert 0.2 < background.mean() < 0.99
     assert (b[background] != 40).any(axis=1).mean() > 0.5  # the images show through there

@@ -17,7 +17,7 @@ from ._constants import (
     LIDAR_ELEVATIONS_DEG,
     LIDAR_MAX_RANGE,
 )
-from ...boxes import BOX_EDGES, CORNER_SIGNS
+from ..._kernels.constants import BOX_EDGES, CORNER_SIGNS
 from ...geometry import quaternion_to_rotation, yaw_from_quaternion
 from ._geometry import quat_from_yaw
 
