@@ -96,7 +96,8 @@ class AnnotationColumns:
         lookups = {field: {token: i for i, token in enumerate(tokens)} for field, tokens in self._targets.items()}
         lookups["visibility_token"][""] = -1  # no visibility (Lyft)
         parts: dict[str, list[np.ndarray]] = {name: [] for name in (
-            "token", "hash", "prev_hash", "next_hash", "sample", "instance", "visibility", "attribute", "prev_token", "next_token", "translation",
+            "token", "hash", "prev_hash", "next_hash", "sample", "instance", "visibility", "attribute", "prev_token",
+            "next_token", "translation",
             "size", "rotation", "num_lidar_pts", "num_radar_pts")}
         self._odd: dict[int, dict[str, Any]] = {}  # row -> fields the columns cannot hold
         first = 0

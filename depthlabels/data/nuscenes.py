@@ -50,7 +50,8 @@ from ._tables import (
     record_error,
 )
 
-__all__ = ["NuScenesTables", "detect_version", "check_version", "table_folders", "CAMERA_ORDER", "CORE_TABLES", "TABLE_NAMES", "Int64", "record_error"]
+__all__ = ["NuScenesTables", "detect_version", "check_version", "table_folders", "CAMERA_ORDER", "CORE_TABLES",
+           "TABLE_NAMES", "Int64", "record_error"]
 
 
 
@@ -117,7 +118,8 @@ def detect_version(dataroot: str | Path) -> str:
     if len(folders) == 1:
         return folders[0]
     if folders:
-        raise DatasetError(f"{dataroot}: {len(folders)} table folders ({', '.join(folders)}); choose one as the version")
+        raise DatasetError(f"{dataroot}: {len(folders)} table folders ({', '.join(folders)}); "
+                           "choose one as the version")
     raise DatasetError(f"{dataroot}: no table folder v1.0-* (it holds {_listing(Path(dataroot))})")
 
 
@@ -486,7 +488,8 @@ class NuScenesTables:
             return [s.token for sc in self._scene_order for s in self._samples_of_scene[sc.token]]
 
         scene_names, sample_tokens = resolve_split(split, self.scene_names(), self._index["sample"].keys(),
-                                                   version=self.version, dataroot=self.dataroot, strict=strict, warn=warn)
+                                                   version=self.version, dataroot=self.dataroot, strict=strict,
+                                                   warn=warn)
         wanted = set(sample_tokens)
         out = []
         for sc in self._scene_order:

@@ -27,5 +27,6 @@ def yaw_matrix(yaw: np.ndarray) -> np.ndarray:
 def small_rotation(rng: np.random.Generator, sigma_rad: float) -> np.ndarray:
     """A random 3x3 rotation with independent roll/pitch/yaw perturbations of std ``sigma_rad``."""
     angles = rng.normal(0.0, sigma_rad, size=3)
-    q = quaternion_multiply(quaternion_about_axis(2, angles[2]), quaternion_multiply(quaternion_about_axis(1, angles[1]), quaternion_about_axis(0, angles[0])))
+    q = quaternion_multiply(quaternion_about_axis(2, angles[2]),
+                            quaternion_multiply(quaternion_about_axis(1, angles[1]), quaternion_about_axis(0, angles[0])))
     return quaternion_to_rotation(q)

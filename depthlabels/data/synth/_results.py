@@ -15,8 +15,8 @@ import numpy as np
 
 from ...errors import ConfigError, DatasetError
 from ...geometry import yaw_from_quaternion
-from ..gt_rules import box_velocities
 from ..categories import CAMERA_ONLY_META, CATEGORY_TO_DETECTION, CLASS_ATTRIBUTES, DETECTION_CLASSES
+from ..gt_rules import box_velocities
 from ._constants import CATEGORIES
 from ._geometry import quat_from_yaw
 

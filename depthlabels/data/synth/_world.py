@@ -13,8 +13,8 @@ import dataclasses
 
 import numpy as np
 
-from ._constants import CAMERAS, CATEGORIES, LIDAR, LOCATIONS, RADAR
 from ...geometry import quaternion_about_axis, quaternion_multiply, quaternion_to_rotation, rotation_to_quaternion
+from ._constants import CAMERAS, CATEGORIES, LIDAR, LOCATIONS, RADAR
 from ._geometry import quat_from_yaw, small_rotation
 
 __all__ = ["SensorCalib", "SceneWorld", "simulate_scene", "SAMPLE_PERIOD_US"]
@@ -142,7 +142,8 @@ def _ego_pose(traj: dict, t_us: np.ndarray, start_us: int) -> tuple[np.ndarray, 
     trans = np.stack([traj["x0"] + dx, traj["y0"] + dy, np.zeros_like(t)], axis=-1)
     pitch = traj["pitch_amp"] * np.sin(2 * np.pi * t / 7.0 + traj["phase"])
     roll = traj["roll_amp"] * np.sin(2 * np.pi * t / 5.0 + 2 * traj["phase"])
-    rot = quaternion_multiply(quat_from_yaw(yaw), quaternion_multiply(quaternion_about_axis(1, pitch), quaternion_about_axis(0, roll)))
+    rot = quaternion_multiply(quat_from_yaw(yaw),
+                              quaternion_multiply(quaternion_about_axis(1, pitch), quaternion_about_axis(0, roll)))
     return trans, rot, yaw
 
 
