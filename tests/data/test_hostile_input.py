@@ -186,3 +186,19 @@ def test_files_beyond_the_size_limit_are_refused(root, tmp_path):
         f.truncate(MAX_SPLIT_BYTES + 1)
     with pytest.raises(DatasetError, match="split file of .* bytes is beyond the limit"):
         read_split_file(split)
+
+
+def test_reading_allocates_the_file_not_the_limit(tmp_path):
+    import tracemalloc
+
+    from depthlabels.data._files import read_regular
+
+    path = tmp_path / "t.json"
+    path.write_bytes(b"[]")
+    tracemalloc.start()
+    try:
+        assert read_regular(path, "table", MAX_TABLE_BYTES) == b"[]"
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20  # not MAX_TABLE_BYTES (16 GiB) reserved for a 2-byte file
