@@ -65,7 +65,8 @@ def read_regular(path: str | Path, what: str, limit: int) -> bytes:
     """The bytes of ``path`` (see :func:`open_regular`); at most ``limit`` are ever read."""
     with open_regular(path, what, limit) as file:
         try:
-            data = file.read(limit + 1)
+            # read(n) allocates n bytes up front: ask for the file's size (+1, to see growth), not the limit
+            data = file.read(os.fstat(file.fileno()).st_size + 1)
         except OSError as exc:
             raise DatasetError(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
     if len(data) > limit:  # grew after the check

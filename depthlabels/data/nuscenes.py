@@ -281,10 +281,15 @@ class NuScenesTables:
     def _decorate_sample_data(self) -> None:
         calibs = self._index["calibrated_sensor"]
         sensors = self._index["sensor"]
+        samples = self._index["sample"]
         for sd in self._index["sample_data"].values():
-            sensor = sensors[calibs[sd.calibrated_sensor_token].sensor_token]
+            calib = calibs[sd.calibrated_sensor_token]
+            sensor = sensors[calib.sensor_token]
             sd.channel = sensor.channel
             sd.sensor_modality = sensor.modality
+            # one string object per token (the decoder makes one per occurrence): ~60 MB less at trainval
+            sd.calibrated_sensor_token = calib.token
+            sd.sample_token = samples[sd.sample_token].token
 
     def _check_calibration(self) -> None:
         sensors = self._index["sensor"]
