@@ -2,7 +2,7 @@
 
 The table is the largest the tools read (1.1 M records in trainval). As decoded records
 (``msgspec.Struct`` with six token strings and three tuples of floats) it takes ~1.3 kB per
-annotation; as columns ~160 B: tokens as one fixed-width bytes array (found through a sorted
+annotation; as columns ~170 B: tokens as one fixed-width bytes array (found through a sorted
 array of their hashes, no dict), references as int32 rows into the tables they point to, the
 box as float64 arrays.
 The file is decoded a chunk at a time (:func:`~depthlabels.data._tables.decode_chunks`), so

@@ -14,7 +14,7 @@ Differences from ``nuscenes.NuScenes`` (all documented in docs/data.md):
   the poses those keyframes reference; records keep only the fields of
   :mod:`depthlabels.data._tables`' schemas (plus ``channel`` / ``sensor_modality`` on
   ``sample_data`` records, as the devkit adds).
-* ``sample_annotation`` is held as columns (:mod:`depthlabels.data._annotations`, ~1/9 of the
+* ``sample_annotation`` is held as columns (:mod:`depthlabels.data._annotations`, ~1/8 of the
   memory of records); its records are rebuilt when asked for.
 * ``prev`` / ``next`` links (of samples and annotations) that point to records absent from the
   table, as in cut-down subsets such as the Lyft fixture, are chain ends: ``box_velocity`` then
