@@ -9,7 +9,7 @@ import click
 @click.option("--out", "out_dir", default="out/demo", show_default=True, type=click.Path(file_okay=False),
               help="Folder for the PNGs.")
 @click.option("--seed", default=0, show_default=True, help="Seed of the synthetic dataset.")
-@click.option("--real-sample", default=None, type=click.Path(file_okay=False),
+@click.option("--real-sample", default=None, type=click.Path(file_okay=False, exists=True),
               help="Also draw a real sample: a folder with an mmdet3d info pkl, its JPEGs and LiDAR file.")
 def demo(out_dir: str, seed: int, real_sample: str | None) -> None:
     """Build object-wise depth targets (default and crossdtr presets) for a small synthetic

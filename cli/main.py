@@ -1,10 +1,13 @@
 """Entry point of the ``depthlabels`` console script and of ``python -m depthlabels``.
 
 Commands live one per module in ``cli/`` (installed as ``depthlabels.cli``) and are imported
-only when invoked (or when ``--help`` needs their summary), so the CLI starts fast. The one
-place where library errors become CLI errors is :meth:`LazyGroup.invoke`: a
-:class:`depthlabels.DepthLabelsError`, or an OSError on a path (an output folder that is a file,
-no permission, a full disk), becomes one line ``error: ...`` on stderr and exit code 2.
+only when invoked (or when ``--help`` needs their summary), so the CLI starts fast.
+
+Every error is one line ``error: ...`` on stderr and exit code 2, never a traceback, and
+:class:`LazyGroup` is the one place that makes it so: a :class:`depthlabels.DepthLabelsError`,
+an OSError on a path (an output folder that is a file, no permission, a full disk) and click's
+usage errors (a missing option, a bad value) alike. Any other exception is a bug and keeps its
+traceback.
 """
 
 from __future__ import annotations
@@ -46,8 +49,14 @@ def os_error_message(exc: OSError) -> str:
     return f"{where}: {exc.strerror or exc}"
 
 
+def usage_error_message(exc: click.UsageError) -> str:
+    """click's message, then where the options are listed: ``Missing option '--info'. (see ...)``."""
+    path = exc.ctx.command_path if exc.ctx is not None else "depthlabels"
+    return f"{exc.format_message()} (see `{path} --help`)"
+
+
 class LazyGroup(click.Group):
-    """A click group whose subcommands are imported on first use and whose library errors exit 2."""
+    """A click group whose subcommands are imported on first use and whose errors are one line, exit 2."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(COMMANDS)
@@ -64,9 +73,23 @@ class LazyGroup(click.Group):
         with formatter.section("Commands"):
             formatter.write_dl(rows)
 
+    def make_context(self, info_name, args, parent=None, **extra) -> click.Context:
+        """The group's own options (``depthlabels --bad``): usage errors as one line."""
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except click.exceptions.NoArgsIsHelpError:
+            raise  # plain `depthlabels`: the help text
+        except click.UsageError as exc:
+            raise LibraryError(usage_error_message(exc)) from None
+
     def invoke(self, ctx: click.Context):
+        """Run the subcommand; its usage, library and OS errors become one line and exit 2."""
         try:
             return super().invoke(ctx)
+        except click.exceptions.NoArgsIsHelpError:
+            raise
+        except click.UsageError as exc:
+            raise LibraryError(usage_error_message(exc)) from None
         except DepthLabelsError as exc:
             raise LibraryError(str(exc)) from None
         except BrokenPipeError:
@@ -75,7 +98,7 @@ class LazyGroup(click.Group):
             raise LibraryError(os_error_message(exc)) from None
 
 
-@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group("depthlabels", cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, "--version", prog_name="depthlabels")
 def cli() -> None:
     """depthlabels: object-wise sparse depth targets, caches and devkit-exact evaluation for nuScenes."""

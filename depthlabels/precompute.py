@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from .config import DepthConfig
-from .errors import ConfigError, DatasetError, MissingExtraError
+from .errors import ConfigError, DatasetError
 from .targets import parse_targets
 
 __all__ = [
@@ -463,14 +463,10 @@ def _run_pool(job: PrecomputeJob, blocks: list, workers: int, report: Callable[[
 
 def _run_dask(job: PrecomputeJob, blocks: list, address: str, report: Callable[[int], None]) -> None:
     """Blocks as tasks on a Dask distributed cluster; each worker process writes its own chunks."""
-    try:
-        from distributed import Client, as_completed
-    except ImportError:
-        raise MissingExtraError("dask", "distributed", "precompute with a Dask scheduler") from None
-    try:
-        client = Client(address, set_as_default=False, timeout="30s")
-    except (OSError, TimeoutError) as exc:
-        raise ConfigError(f"dask_scheduler: cannot connect to {address!r} ({exc})") from None
+    from ._dask import connect_client
+
+    client = connect_client(address)  # a ConfigError within seconds for a bad or unreachable address
+    from distributed import as_completed
     try:
         futures = client.map(_run_block, [job] * len(blocks), blocks, pure=False)
         for fut in as_completed(futures, loop=client.loop):

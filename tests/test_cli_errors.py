@@ -90,3 +90,69 @@ def test_no_command_module_maps_errors_itself():
     for module_name, _, _ in COMMANDS.values():
         source = Path(importlib.import_module(module_name).__file__).read_text()
         assert "except DepthLabelsError" not in source and "except OSError" not in source, module_name
+
+
+# -- every command: bad input is one line on stderr and exit code 2 ------------------------------
+# (command, arguments, a piece of the expected message); in both, {nothing} is a path that does not
+# exist, {folder} an empty folder (no tables, no store), {file} a text file, {tmp} a scratch folder
+BAD_INVOCATIONS = [
+    ("targets", "", "Missing option '--info'"),
+    ("targets", "--info {nothing} --out {tmp}/t.npz", "{nothing}"),
+    ("targets", "--info {file} --out {tmp}/t.npz", "{file}"),
+    ("targets", "--info {folder} --out {tmp}/t.npz", "is a directory"),
+    ("targets", "--info {file} --out t.npz --preset nope", "'nope' is not one of"),
+    ("targets", "--info {file} --out t.npz --targets radar", "unknown kind(s) ['radar']"),
+    ("targets", "--info {file} --out t.npz --stride 8 --output-size 8x8", "not both"),
+    ("targets", "--info {file} --out t.npz --output-size 8", "expected HxW"),
+    ("targets", "--info {file} --out t.npz --index first", "'first' is not a valid integer"),
+    ("demo", "--seed x", "'x' is not a valid integer"),
+    ("demo", "--real-sample {nothing}", "does not exist"),
+    ("synth", "", "Missing argument 'OUT'"),
+    ("synth", "{tmp}/d --scenes 0", "--scenes"),
+    ("precompute", "--out {tmp}/s.zarr", "Missing option '--dataroot'"),
+    ("precompute", "--dataroot {nothing} --out {tmp}/s.zarr", "does not exist"),
+    ("precompute", "--dataroot {folder} --version v1.0-mini --out {tmp}/s.zarr", "{folder}"),
+    ("precompute", "--dataroot {folder} --out {tmp}/s.zarr --workers 0", "--workers"),
+    ("precompute", "--dataroot {folder} --out {tmp}/s.zarr --image-size 0x9", "expected positive sizes"),
+    ("precompute", "--dataroot {folder} --out {tmp}/s.zarr --workers 2 --dask-scheduler tcp://127.0.0.1:1",
+     "not both"),
+    ("precompute", "--dataroot {folder} --out {tmp}/s.zarr --targets objects,x", "unknown kind(s) ['x']"),
+    ("inspect", "{nothing}", "{nothing}"),
+    ("inspect", "{folder}", "{folder}"),
+    ("inspect", "{folder} --tokens", "{folder}"),
+    ("show", "{folder} --sample 0 --out {tmp}/x.png", "{folder}"),
+    ("show", "{folder} --out {tmp}/x.png", "Missing option '--sample'"),
+    ("show", "{folder} --sample 0 --out x.png --target bins", "'bins' is not one of"),
+    ("show", "{folder} --sample 0 --out x.png --scale 10", "--scale"),
+    ("eval", "", "Missing argument 'RESULTS'"),
+    ("eval", "{file} --out {tmp}/e", "the ground truth is missing"),
+    ("eval", "{file} --out {tmp}/e --gt {file} --dataroot {folder}", "not both"),
+    ("eval", "{file} --out {tmp}/e --gt {nothing}", "{nothing}"),
+    ("eval", "{file} --out {tmp}/e --dataroot {folder} --version v1.0-mini", "{folder}"),
+    ("gt", "--out {tmp}/g.json", "Missing option '--dataroot'"),
+    ("gt", "--dataroot {folder} --version v1.0-mini --out {tmp}/g.json", "{folder}"),
+    ("nosuch", "", "No such command 'nosuch'"),
+]
+
+
+@pytest.mark.parametrize(("command", "args", "needle"), BAD_INVOCATIONS,
+                         ids=[f"{c}-{i}" for i, (c, _, _) in enumerate(BAD_INVOCATIONS)])
+def test_every_error_path_is_one_line_and_exit_2(tmp_path, command, args, needle):
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "file.txt").write_text("not a pkl, not JSON, not a folder")
+    paths = {"nothing": tmp_path / "nothing", "folder": tmp_path / "folder", "file": tmp_path / "file.txt",
+             "tmp": tmp_path}
+    result = CliRunner().invoke(cli, [command, *args.format(**paths).split()])
+    assert result.exit_code == 2, (result.output, result.exception)
+    assert result.stdout == ""
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert needle.format(**paths) in lines[0], lines[0]
+    if needle.startswith("Missing"):  # click's usage errors say where the options are listed
+        assert lines[0].endswith(f"(see `depthlabels {command} --help`)"), lines[0]
+
+
+def test_the_error_table_covers_every_command():
+    from depthlabels.cli.main import COMMANDS
+
+    assert {command for command, _, _ in BAD_INVOCATIONS} >= set(COMMANDS)
