@@ -8,15 +8,13 @@ import click
 
 from ._format import format_bytes
 from ._options import (config_from_options, output_size_option, parse_hw, preset_option, stride_option,
-                       targets_option)
+                       targets_option, dataset_options)
 
 
 @click.command("precompute")
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False, exists=True),
               help="nuScenes-format dataroot (tables under DATAROOT/VERSION).")
-@click.option("--version", "version", default="v1.0-trainval", show_default=True, help="Table folder name.")
-@click.option("--split", default=None,
-              help="Split name (train, val, mini_val, ...), a split file, or omit for every sample.")
+@dataset_options("required")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=True, file_okay=False),
               help="Store directory (STORE.zarr).")
 @preset_option

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from depthlabels._show import DEPTH_MAPS
+from depthlabels.viz.show import DEPTH_MAPS
 
 
 @click.command("show")
@@ -24,7 +24,7 @@ def show(store, sample, dataroot, version, no_images, target, scale, out) -> Non
     """Write a montage of the cameras of one sample of STORE (its camera images, or blank
     canvases with --no-images or where an image is missing), the colour-mapped depth map and
     the 2D boxes over them."""
-    from depthlabels._show import write_store_montage
+    from depthlabels.viz import write_store_montage
 
     if no_images and dataroot is not None:
         raise click.BadParameter("give --dataroot or --no-images, not both", param_hint="--no-images")

@@ -25,7 +25,7 @@ def invoke(*args: str):
 
 
 def precompute_args(root: Path, out: Path, *extra: str) -> list[str]:
-    return ["precompute", "--dataroot", str(root), "--version", VERSION, "--out", str(out),
+    return ["precompute", "--dataroot", str(root), "--version", VERSION, "--split", "all", "--out", str(out),
             "--stride", "8", "--image-size", "90x176", *extra]
 
 
@@ -88,7 +88,7 @@ def test_precompute_bad_options_exit_2(synth_root, tmp_path, extra, message):
 
 
 def test_precompute_bad_sizes_and_dataroot_exit_2(synth_root, tmp_path):
-    bad = invoke("precompute", "--dataroot", synth_root, "--version", VERSION, "--out", tmp_path / "x.zarr",
+    bad = invoke("precompute", "--dataroot", synth_root, "--version", VERSION, "--split", "all", "--out", tmp_path / "x.zarr",
                  "--image-size", "0x176")
     assert bad.exit_code == 2 and "--image-size" in bad.output
     missing = invoke("precompute", "--dataroot", tmp_path / "nowhere", "--out", tmp_path / "x.zarr")
@@ -140,7 +140,8 @@ def test_show_writes_a_montage(image_store, tmp_path):
     framed = invoke("show", store_path, "--sample", "0", "--dataroot", root, "--out", tmp_path / "img.png")
     assert framed.exit_code == 0 and "6/6 camera images" in framed.output, framed.output
     a, b = cv2.imread(str(tmp_path / "blank.png")), cv2.imread(str(tmp_path / "img.png"))
-    assert a.shape == b.shape == (2 * 45, 3 * 88, 3)  # 2 rows x 3 tiles of 90x176 at scale 0.5
+    assert a.shape == b.shape == (2 * 45 + 44, 3 * 88, 3)  # 2 rows x 3 tiles of 90x176 at scale 0.5, the legend
+    a, b = a[:90], b[:90]  # the tiles
     background = (a == 40).all(axis=2)  # the blank canvas where no depth and no box is drawn
     assert 0.2 < background.mean() < 0.99
     assert (b[background] != 40).any(axis=1).mean() > 0.5  # the images show through there

@@ -13,16 +13,15 @@ import dataclasses
 
 import numpy as np
 
-from ..errors import ConfigError, DatasetError
-from ..geometry import yaw_from_quaternion
-from .categories import CAMERA_ONLY_META, CATEGORY_TO_DETECTION, CLASS_ATTRIBUTES, DETECTION_CLASSES
-from ._synth_constants import CATEGORIES
-from ._synth_geometry import quat_from_yaw
+from ...errors import ConfigError, DatasetError
+from ...geometry import yaw_from_quaternion
+from ..gt_rules import box_velocities
+from ..categories import CAMERA_ONLY_META, CATEGORY_TO_DETECTION, CLASS_ATTRIBUTES, DETECTION_CLASSES
+from ._constants import CATEGORIES
+from ._geometry import quat_from_yaw
 
-__all__ = ["DetectionNoise", "make_results", "annotation_velocities", "DETECTION_ATTRIBUTES"]
+__all__ = ["DetectionNoise", "make_results", "annotation_velocities"]
 
-#: attribute names valid for each detection class (the devkit's detection_name_to_rel_attributes)
-DETECTION_ATTRIBUTES = CLASS_ATTRIBUTES
 _FAMILY = {"car": 0, "truck": 0, "bus": 0, "trailer": 0, "construction_vehicle": 0,
            "pedestrian": 1, "motorcycle": 2, "bicycle": 2, "traffic_cone": 3, "barrier": 3}
 
@@ -123,19 +122,11 @@ def annotation_velocities(tables: dict[str, list[dict]], max_time_diff: float = 
     index = {a["token"]: i for i, a in enumerate(anns)}
     sample_time = {s["token"]: s["timestamp"] for s in tables["sample"]}
     n = len(anns)
-    trans = np.array([a["translation"] for a in anns], dtype=np.float64).reshape(n, 3)
-    time = np.array([sample_time[a["sample_token"]] for a in anns], dtype=np.float64) * 1e-6
-    prev = np.array([index[a["prev"]] if a["prev"] else -1 for a in anns], dtype=np.int64)
-    nxt = np.array([index[a["next"]] if a["next"] else -1 for a in anns], dtype=np.int64)
-    self_i = np.arange(n)
-    first = np.where(prev >= 0, prev, self_i)
-    last = np.where(nxt >= 0, nxt, self_i)
-    dt = time[last] - time[first]
-    limit = np.where((prev >= 0) & (nxt >= 0), 2 * max_time_diff, max_time_diff)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vel = (trans[last] - trans[first]) / dt[:, None]
-    vel[(prev < 0) & (nxt < 0)] = np.nan
-    vel[dt > limit] = np.nan
+    vel = box_velocities(
+        np.array([index.get(a["prev"], -1) if a["prev"] else -1 for a in anns], dtype=np.int64),
+        np.array([index.get(a["next"], -1) if a["next"] else -1 for a in anns], dtype=np.int64),
+        np.array([sample_time[a["sample_token"]] for a in anns]),
+        np.array([a["translation"] for a in anns], dtype=np.float64).reshape(n, 3), max_time_diff)
     return {a["token"]: vel[i] for i, a in enumerate(anns)}
 
 
@@ -234,7 +225,7 @@ def make_results(
             det_cls[i] = family[int(pick[i] * len(family))]
     det_attr = []
     for i in range(n):
-        valid = DETECTION_ATTRIBUTES[DETECTION_CLASSES[det_cls[i]]]
+        valid = CLASS_ATTRIBUTES[DETECTION_CLASSES[det_cls[i]]]
         a = attr[i] if attr[i] in valid else ""
         if valid and (not a or wrong_attr[i]):
             a = valid[int(pick_attr[i] * len(valid))]
@@ -295,7 +286,7 @@ def make_results(
     out_cls.append(fp_cls)
     pick_fp = rng.random(m)
     for j in range(m):
-        valid = DETECTION_ATTRIBUTES[DETECTION_CLASSES[fp_cls[j]]]
+        valid = CLASS_ATTRIBUTES[DETECTION_CLASSES[fp_cls[j]]]
         out_attr.append(valid[int(pick_fp[j] * len(valid))] if valid else "")
     out_score.append(1.0 / (1.0 + np.exp(-rng.normal(-2.0, 0.8, m))))
 
