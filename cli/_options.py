@@ -22,8 +22,14 @@ def parse_hw(value: str | None, what: str) -> tuple[int, int] | None:
     return h, w
 
 
-def config_from_options(preset: str, stride: int | None, output_size: str | None):
-    """The DepthConfig of ``--preset`` with ``--stride`` / ``--output-size`` applied (at most one of them)."""
+def hw_callback(ctx: click.Context, param: click.Parameter, value: str | None) -> tuple[int, int] | None:
+    """Click callback of an ``HxW`` option: (H, W) or None, a bad value rejected while parsing."""
+    return parse_hw(value, param.opts[0])
+
+
+def config_from_options(preset: str, stride: int | None, output_size: tuple[int, int] | None):
+    """The DepthConfig of ``--preset`` with ``--stride`` / ``--output-size`` (parsed (H, W)) applied
+    (at most one of them)."""
     from depthlabels import DepthConfig
 
     if stride is not None and output_size is not None:
@@ -32,7 +38,7 @@ def config_from_options(preset: str, stride: int | None, output_size: str | None
     if stride is not None:
         overrides["stride"] = stride
     if output_size is not None:
-        overrides["output_size"] = parse_hw(output_size, "--output-size")
+        overrides["output_size"] = output_size
     return DepthConfig.preset(preset, **overrides)
 
 
@@ -58,7 +64,7 @@ preset_option = click.option(
     help="DepthConfig preset (docs/conventions.md).",
 )
 stride_option = click.option("--stride", type=int, default=None, help="Output stride in pixels (overrides the preset).")
-output_size_option = click.option("--output-size", default=None, metavar="HxW",
+output_size_option = click.option("--output-size", default=None, metavar="HxW", callback=hw_callback,
                                   help="Explicit output size (overrides --stride).")
 
 

@@ -7,7 +7,7 @@ import sys
 import click
 
 from ._format import format_bytes
-from ._options import (config_from_options, output_size_option, parse_hw, preset_option, stride_option,
+from ._options import (config_from_options, hw_callback, output_size_option, preset_option, stride_option,
                        targets_option, dataset_options)
 
 
@@ -20,7 +20,7 @@ from ._options import (config_from_options, output_size_option, parse_hw, preset
 @preset_option
 @stride_option
 @output_size_option
-@click.option("--image-size", default=None, metavar="HxW",
+@click.option("--image-size", default=None, metavar="HxW", callback=hw_callback,
               help="Resize + crop each camera frame to this training size first (e.g. 512x1408; docs/formats.md).")
 @targets_option()
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
@@ -43,11 +43,10 @@ def precompute(dataroot, version, split, out, preset, stride, output_size, image
     if dask_scheduler is not None and workers != 1:
         raise click.BadParameter("give --workers or --dask-scheduler, not both", param_hint="--workers")
     config = config_from_options(preset, stride, output_size)
-    size = parse_hw(image_size, "--image-size")
 
     bar = _ProgressBar() if not quiet and sys.stderr.isatty() else None
     try:
-        summary = run(dataroot, version, out, split=split, config=config, image_size=size, targets=kinds,
+        summary = run(dataroot, version, out, split=split, config=config, image_size=image_size, targets=kinds,
                       workers=workers, dask_scheduler=dask_scheduler, overwrite=overwrite, block_size=block_size,
                       progress=bar)
     finally:

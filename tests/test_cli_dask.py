@@ -40,6 +40,7 @@ def dataroot(tmp_path_factory):
 @pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "127.0.0.1", "tcp:/127.0.0.1:8786"])
 def test_precompute_with_a_bad_scheduler_fails_with_one_line(dataroot, tmp_path, address):
     args = [sys.executable, "-m", "depthlabels", "precompute", "--dataroot", str(dataroot), "--version", "v1.0-mini",
+            "--split", "all",
             "--out", str(tmp_path / "s.zarr"), "--dask-scheduler", address, "--quiet"]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr

@@ -94,7 +94,8 @@ def test_no_command_module_maps_errors_itself():
 
 # -- every command: bad input is one line on stderr and exit code 2 ------------------------------
 # (command, arguments, a piece of the expected message); in both, {nothing} is a path that does not
-# exist, {folder} an empty folder (no tables, no store), {file} a text file, {tmp} a scratch folder
+# exist, {folder} an empty folder (no tables, no store), {file} a text file, {tmp} a scratch folder,
+# {data} a one-sample synthetic dataroot (v1.0-mini, no images)
 BAD_INVOCATIONS = [
     ("targets", "", "Missing option '--info'"),
     ("targets", "--info {nothing} --out {tmp}/t.npz", "{nothing}"),
@@ -114,8 +115,12 @@ BAD_INVOCATIONS = [
     ("precompute", "--dataroot {folder} --version v1.0-mini --out {tmp}/s.zarr", "{folder}"),
     ("precompute", "--dataroot {folder} --out {tmp}/s.zarr --workers 0", "--workers"),
     ("precompute", "--dataroot {folder} --out {tmp}/s.zarr --image-size 0x9", "expected positive sizes"),
-    ("precompute", "--dataroot {folder} --out {tmp}/s.zarr --workers 2 --dask-scheduler tcp://127.0.0.1:1",
+    ("precompute", "--dataroot {data} --split all --out {tmp}/s.zarr --workers 2 --dask-scheduler tcp://127.0.0.1:1",
      "not both"),
+    ("precompute", "--dataroot {data} --split all --out {tmp}/s.zarr --stride 8 --output-size 8x8", "not both"),
+    ("precompute", "--dataroot {data} --out {tmp}/s.zarr", "choose one, or 'all'"),
+    ("precompute", "--dataroot {data} --version v1.0-trainval --split all --out {tmp}/s.zarr", "v1.0-trainval"),
+    ("precompute", "--dataroot {data} --split all --out {file}", "{file}"),
     ("precompute", "--dataroot {folder} --out {tmp}/s.zarr --targets objects,x", "unknown kind(s) ['x']"),
     ("inspect", "{nothing}", "{nothing}"),
     ("inspect", "{folder}", "{folder}"),
@@ -131,17 +136,27 @@ BAD_INVOCATIONS = [
     ("eval", "{file} --out {tmp}/e --dataroot {folder} --version v1.0-mini", "{folder}"),
     ("gt", "--out {tmp}/g.json", "Missing option '--dataroot'"),
     ("gt", "--dataroot {folder} --version v1.0-mini --out {tmp}/g.json", "{folder}"),
+    ("gt", "--dataroot {data} --split nosuch --out {tmp}/g.json", "nosuch"),
+    ("gt", "--dataroot {data} --out {folder}", "{folder}"),
     ("nosuch", "", "No such command 'nosuch'"),
 ]
 
 
+@pytest.fixture(scope="module")
+def tiny_dataroot(tmp_path_factory) -> Path:
+    from depthlabels.data.synth import write_synthetic_dataset
+
+    return write_synthetic_dataset(tmp_path_factory.mktemp("errors") / "root", scenes=1, samples=1, seed=3,
+                                   images=False, results=False, sweeps=0)
+
+
 @pytest.mark.parametrize(("command", "args", "needle"), BAD_INVOCATIONS,
                          ids=[f"{c}-{i}" for i, (c, _, _) in enumerate(BAD_INVOCATIONS)])
-def test_every_error_path_is_one_line_and_exit_2(tmp_path, command, args, needle):
+def test_every_error_path_is_one_line_and_exit_2(tmp_path, tiny_dataroot, command, args, needle):
     (tmp_path / "folder").mkdir()
     (tmp_path / "file.txt").write_text("not a pkl, not JSON, not a folder")
     paths = {"nothing": tmp_path / "nothing", "folder": tmp_path / "folder", "file": tmp_path / "file.txt",
-             "tmp": tmp_path}
+             "tmp": tmp_path, "data": tiny_dataroot}
     result = CliRunner().invoke(cli, [command, *args.format(**paths).split()])
     assert result.exit_code == 2, (result.output, result.exception)
     assert result.stdout == ""
