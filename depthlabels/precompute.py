@@ -291,6 +291,10 @@ def precompute(
     size = None if image_size is None else tuple(int(v) for v in image_size)
     if size is not None and (len(size) != 2 or min(size) <= 0):
         raise ConfigError(f"image_size: expected positive (H, W), got {image_size!r}")
+    if dask_scheduler is not None:  # a typo or a stopped scheduler fails before the tables are read
+        from ._dask import check_scheduler_address
+
+        check_scheduler_address(dask_scheduler)
     dataroot = Path(dataroot).resolve()
     out = Path(out).resolve()
 

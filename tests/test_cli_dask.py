@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from depthlabels._dask import connect_client
+from depthlabels._dask import check_scheduler_address, connect_client
 from depthlabels.errors import ConfigError
 
 
@@ -23,10 +23,11 @@ from depthlabels.errors import ConfigError
     ("tcp://127.0.0.1:99999", "port 99999 is outside 1-65535"),
     ("tcp://127.0.0.1:1", "cannot connect to 127.0.0.1:1 (Connection refused); is the scheduler running there?"),
 ])
-def test_connect_client_refuses_bad_addresses(address, message):
-    with pytest.raises(ConfigError, match=f"^dask_scheduler {address!r}: .*") as info:
-        connect_client(address, timeout_s=5.0)
-    assert message in str(info.value)
+def test_bad_addresses_are_refused(address, message):
+    for check in (check_scheduler_address, connect_client):
+        with pytest.raises(ConfigError, match=f"^dask_scheduler {address!r}: .*") as info:
+            check(address, timeout_s=5.0)
+        assert message in str(info.value)
 
 
 @pytest.fixture(scope="module")
@@ -48,3 +49,12 @@ def test_precompute_with_a_bad_scheduler_fails_with_one_line(dataroot, tmp_path,
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith(f"error: dask_scheduler {address!r}: ")
     assert proc.stdout == ""
+
+
+def test_a_bad_scheduler_fails_before_anything_is_read_or_written(tmp_path):
+    """The address is checked first: no dataroot is read (it does not even exist) and no store made."""
+    from depthlabels.precompute import precompute
+
+    with pytest.raises(ConfigError, match="^dask_scheduler 'tcp://127.0.0.1:1': cannot connect"):
+        precompute(tmp_path / "no-dataroot", "v1.0-mini", tmp_path / "s.zarr", dask_scheduler="tcp://127.0.0.1:1")
+    assert not (tmp_path / "s.zarr").exists()
