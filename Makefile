@@ -13,9 +13,10 @@ $(BIN)/python:
 
 # The package with its test extras; torch 2.13.0 (CPU build, local disk) first, so that the
 # `model` extra is satisfied without pulling a CUDA build from the index.
-# Pinned by scripts/constraints.txt (the tested versions).
+# Pinned by scripts/constraints.txt (the tested versions). setuptools and wheel go into the venv
+# itself: tests/test_cli_package.py builds a wheel offline, without build isolation.
 $(VENV)/.installed: pyproject.toml scripts/constraints.txt | $(BIN)/python
-	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q --upgrade pip "setuptools>=77" wheel
 	$(BIN)/python -m pip install -q torch==2.13.0
 	$(BIN)/python -m pip install -q -c scripts/constraints.txt -e '.[test,model]'
 	touch $@

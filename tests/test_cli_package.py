@@ -48,7 +48,7 @@ def wheel(tmp_path_factory) -> Path:
     out = base / "dist"
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
                            "--no-index", "-w", str(out), str(src)], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 0, f"the wheel build needs setuptools>=77 and wheel here (make install):\n{proc.stderr}"
     (path,) = out.glob("depthlabels-*.whl")
     return path
 
