@@ -22,12 +22,16 @@ REPO = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "depthlabels", "cli")
 
 
+BUILD_DEBRIS = (".pyc", ".nbi", ".nbc")  # bytecode and numba caches, never shipped
+
+
 def _installed_files() -> set[str]:
-    """Paths a wheel must hold: depthlabels/** as is, cli/** under depthlabels/cli/ (modules and data)."""
+    """Paths a wheel must hold: every file of depthlabels/ as is and of cli/ under depthlabels/cli/
+    (modules and package data alike)."""
     wanted = set()
     for top, prefix in (("depthlabels", "depthlabels"), ("cli", "depthlabels/cli")):
         for path in (REPO / top).rglob("*"):
-            if path.suffix in (".py", ".json") and "__pycache__" not in path.parts:
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix not in BUILD_DEBRIS:
                 wanted.add(f"{prefix}/{path.relative_to(REPO / top).as_posix()}")
     return wanted
 
@@ -39,7 +43,7 @@ def wheel(tmp_path_factory) -> Path:
     base = tmp_path_factory.mktemp("wheel")
     src = base / "src"
     src.mkdir()
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc")
+    ignore = shutil.ignore_patterns("__pycache__", *(f"*{suffix}" for suffix in BUILD_DEBRIS))
     for name in SOURCES:
         if (REPO / name).is_dir():
             shutil.copytree(REPO / name, src / name, ignore=ignore)
