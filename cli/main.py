@@ -34,8 +34,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 }
 
 
-class LibraryError(click.ClickException):
-    """A library or file-system error shown as ``error: ...`` with exit code 2."""
+class CommandError(click.ClickException):
+    """Any error of a command (library, file system, usage) shown as one line ``error: ...``, exit code 2."""
 
     exit_code = 2
 
@@ -80,7 +80,7 @@ class LazyGroup(click.Group):
         except click.exceptions.NoArgsIsHelpError:
             raise  # plain `depthlabels`: the help text
         except click.UsageError as exc:
-            raise LibraryError(usage_error_message(exc)) from None
+            raise CommandError(usage_error_message(exc)) from None
 
     def invoke(self, ctx: click.Context):
         """Run the subcommand; its usage, library and OS errors become one line and exit 2."""
@@ -89,13 +89,13 @@ class LazyGroup(click.Group):
         except click.exceptions.NoArgsIsHelpError:
             raise
         except click.UsageError as exc:
-            raise LibraryError(usage_error_message(exc)) from None
+            raise CommandError(usage_error_message(exc)) from None
         except DepthLabelsError as exc:
-            raise LibraryError(str(exc)) from None
+            raise CommandError(str(exc)) from None
         except BrokenPipeError:
             raise  # stdout closed by the reader (``| head``): click's standalone mode exits quietly
         except OSError as exc:
-            raise LibraryError(os_error_message(exc)) from None
+            raise CommandError(os_error_message(exc)) from None
 
 
 @click.group("depthlabels", cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
