@@ -17,12 +17,11 @@ from typing import Mapping, NamedTuple
 import numpy as np
 
 from ..errors import ResultsError
-from ..geometry import yaw_from_quaternion
 from ..data.categories import DETECTION_CLASSES
 from .config import DetectionConfig, load_config
 from .containers import EvalBoxes, GroundTruth
 from .filters import filter_mask
-from .matching import greedy_match, load_kernels, pair_errors, sort_order
+from .matching import greedy_match, load_kernels, pair_errors, quaternion_yaw, sort_order
 from .metrics import MetricData, accumulate, summarize
 
 __all__ = ["evaluate", "EvalResult", "ClassMatches", "match_classes", "align_samples"]
@@ -100,13 +99,13 @@ class _TPFields(NamedTuple):
     xy: np.ndarray  # (M, 2) float64, m, global
     velocity: np.ndarray  # (M, 2) float64, m/s
     size: np.ndarray  # (M, 3) float64, (w, l, h) m
-    yaw: np.ndarray  # (M,) float64, rad (the devkit's quaternion_yaw)
+    yaw: np.ndarray  # (M,) float64, rad (the devkit's quaternion_yaw, its rounding)
     attribute: np.ndarray  # (M,) int8, -1 = none
 
     @classmethod
     def gather(cls, boxes: EvalBoxes, rows: np.ndarray) -> "_TPFields":
         return cls(boxes.translation[rows, :2], boxes.velocity[rows], boxes.size[rows],
-                   yaw_from_quaternion(boxes.rotation[rows]) if rows.size else np.zeros(0), boxes.attribute[rows])
+                   quaternion_yaw(boxes.rotation[rows]), boxes.attribute[rows])
 
 
 def align_samples(preds: EvalBoxes, gt: GroundTruth, *, subset: bool = False,

@@ -22,7 +22,7 @@ from numba.extending import intrinsic
 
 from ..errors import ConfigError
 
-__all__ = ["sort_order", "greedy_match", "pair_errors", "distance_xy", "load_kernels"]
+__all__ = ["sort_order", "greedy_match", "pair_errors", "distance_xy", "quaternion_yaw", "load_kernels"]
 
 
 @intrinsic
@@ -89,6 +89,48 @@ def _pair_errors_kernel(pred_xy, gt_xy, pred_vel, gt_vel, pred_wlh, gt_wlh, pred
     return trans, vel, scale, orient
 
 
+@numba.njit(cache=True)
+def _heading_kernel(q):
+    """The rotated +x axis ``(x, y)`` of each quaternion, rounded as the devkit computes it."""
+    n = q.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        a, b, c, d = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
+        # pyquaternion's _normalise: np.dot(q, q) (BLAS ddot: a sequential FMA chain), then
+        # q / sqrt(.) unless within 1e-14 of 1 or zero (a zero quaternion stays zero)
+        squares = _fma(d, d, _fma(c, c, _fma(b, b, a * a)))
+        if not abs(1.0 - squares) < 1e-14:
+            norm = math.sqrt(squares)
+            if norm > 0:
+                a, b, c, d = a / norm, b / norm, c / norm, d / norm
+        # column 0 of (Q @ Qbar^T)[1:, 1:] (BLAS dgemm: over k in order, FMA); "+ 0.0" as the
+        # devkit's dgemv with [1, 0, 0] turns -0.0 into +0.0
+        out[i, 0] = _fma(c, -c, _fma(-d, d, _fma(a, a, b * b))) + 0.0
+        out[i, 1] = _fma(-b, -c, _fma(a, d, _fma(d, a, c * b))) + 0.0
+    return out
+
+
+def quaternion_yaw(rotation: np.ndarray) -> np.ndarray:
+    """Yaw (rad) of quaternions as the devkit's ``quaternion_yaw(Quaternion(q))`` computes it.
+
+    ``arctan2`` of the rotated +x axis, from pyquaternion's rotation matrix with its rounding
+    (a non-unit quaternion is normalised; a zero quaternion gives the zero matrix, so yaw 0).
+
+    Parameters
+    ----------
+    rotation : ndarray of shape (N, 4), float64
+        Quaternions ``(w, x, y, z)``, finite, any norm.
+
+    Returns
+    -------
+    ndarray of shape (N,), float64
+        Yaw in (-π, π].
+    """
+    q = np.ascontiguousarray(rotation, dtype=np.float64).reshape(-1, 4)
+    heading = _heading_kernel(q)
+    return np.arctan2(heading[:, 1], heading[:, 0])
+
+
 def load_kernels() -> None:
     """Load (or compile) the kernels now, with tiny inputs: the first call of a cached numba
     kernel in a process costs ~0.3 s, which then does not land inside a timed evaluation."""
@@ -96,6 +138,7 @@ def load_kernels() -> None:
     _greedy_match_kernel(np.zeros(1, np.int64), np.zeros(1, np.int64), one, np.array([0, 1], np.int64), one,
                          np.ones(1))
     _pair_errors_kernel(one, one, one, one, np.ones((1, 3)), np.ones((1, 3)), np.zeros(1), np.zeros(1), 1.0)
+    _heading_kernel(np.ones((1, 4)))
 
 
 def sort_order(score: np.ndarray) -> np.ndarray:
