@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import click
 
 from cli._options import library_errors_exit_2
@@ -27,14 +29,18 @@ from cli._options import library_errors_exit_2
 @click.option("--subset", is_flag=True,
               help="Evaluate only the samples present in the results (default: a missing sample is an error).")
 @click.option("--no-convention-check", is_flag=True, help="Skip the swapped-w/l / yaw-offset / frame check.")
+@click.option("--strict", is_flag=True,
+              help="Refuse what the devkit evaluates but looks wrong (non-unit quaternions, scores above 1, ...; "
+                   "docs/eval.md) instead of one warning per kind.")
 @library_errors_exit_2
 def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray_analysis, ray_angle,
-             distance_bins, subset, no_convention_check):
+             distance_bins, subset, no_convention_check, strict):
     """Evaluate RESULTS.json (nuScenes submission format) against --dataroot or --gt.
 
     Writes OUT/metrics_summary.json and OUT/metrics_details.json (the devkit's files) and prints
     the devkit's table and the pedestrian AP at 0.5 / 1 / 4 m.
     """
+    from depthlabels.eval.oddities import EvalInputWarning
     from depthlabels.eval.pipeline import run_evaluation
 
     ctx = click.get_current_context()
@@ -43,11 +49,18 @@ def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray
         raise click.BadParameter("give either --gt or --dataroot, not both", param_hint="--gt")
     if gt_json is None and not dataroot_given:
         raise click.UsageError("the ground truth is missing: give --dataroot D --version V --split S, or --gt GT.json")
-    run = run_evaluation(
-        results, out, gt_json=gt_json, dataroot=dataroot if gt_json is None else None,
-        version=version, split=split, config=config, plots=plots, ray_analysis=ray_analysis,
-        ray_angle_deg=ray_angle, distance_bins=distance_bins, subset=subset,
-        convention_check=not no_convention_check)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EvalInputWarning)
+        run = run_evaluation(
+            results, out, gt_json=gt_json, dataroot=dataroot if gt_json is None else None,
+            version=version, split=split, config=config, plots=plots, ray_analysis=ray_analysis,
+            ray_angle_deg=ray_angle, distance_bins=distance_bins, subset=subset,
+            convention_check=not no_convention_check, strict=strict)
+    for w in caught:
+        if issubclass(w.category, EvalInputWarning):
+            click.echo(f"warning: {w.message}", err=True)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     click.echo(run.text)
     for warning in run.warnings:
         click.echo(f"warning: {warning}", err=True)

@@ -44,6 +44,11 @@ class EvalBoxes:
         Detection score (ground truth: -1).
     num_pts : ndarray of shape (N,), int64
         LiDAR + radar points in the box (predictions: -1 unless the file gives ``num_pts``).
+    token_sample : ndarray of shape (N,), int64, or None
+        Only for a results file with boxes whose ``sample_token`` field differs from the sample
+        they are listed under: the index in ``sample_tokens`` of each box's own field (-1: not
+        one of these samples). The devkit matches such a box in its own field's sample; None
+        (the rule) when every box names the sample it is listed under.
     """
 
     sample_tokens: tuple[str, ...]
@@ -56,6 +61,7 @@ class EvalBoxes:
     attribute: np.ndarray
     score: np.ndarray
     num_pts: np.ndarray
+    token_sample: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = self.sample.shape[0]
@@ -63,6 +69,8 @@ class EvalBoxes:
             "sample": (n,), "translation": (n, 3), "size": (n, 3), "rotation": (n, 4),
             "velocity": (n, 2), "label": (n,), "attribute": (n,), "score": (n,), "num_pts": (n,),
         }
+        if self.token_sample is not None:
+            shapes["token_sample"] = (n,)
         for name, shape in shapes.items():
             got = np.shape(getattr(self, name))
             if got != shape:
@@ -82,12 +90,18 @@ class EvalBoxes:
 
     def select(self, mask: np.ndarray) -> "EvalBoxes":
         """The boxes where ``mask`` (N,) bool is true, order kept; samples unchanged."""
-        fields = {f.name: getattr(self, f.name)[mask] for f in dataclasses.fields(self) if f.name != "sample_tokens"}
+        fields = {f.name: getattr(self, f.name)[mask] for f in dataclasses.fields(self)
+                  if f.name != "sample_tokens" and getattr(self, f.name) is not None}
         return EvalBoxes(sample_tokens=self.sample_tokens, **fields)
 
     def replace(self, **changes) -> "EvalBoxes":
         """A copy with some arrays replaced."""
         return dataclasses.replace(self, **changes)
+
+    def match_sample(self) -> np.ndarray:
+        """Per box, the index in ``sample_tokens`` of the sample whose ground truth it is matched
+        against (its own ``sample_token`` field; -1: none of these samples), (N,) int64."""
+        return self.sample if self.token_sample is None else self.token_sample
 
     def counts(self) -> np.ndarray:
         """Boxes per sample, (S,) int64."""

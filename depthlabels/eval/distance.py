@@ -72,7 +72,7 @@ def evaluate_by_distance(result: EvalResult, edges: Sequence[float] | str) -> di
     for lo, hi in zip(edges, edges[1:]):
         g = (gt_dist >= lo) & (gt_dist < hi)
         p = (pred_dist >= lo) & (pred_dist < hi)
-        md, _ = match_classes(result.preds.select(p), result.pred_sample[p], result.gt.select(g), n_samples,
+        md, _ = match_classes(result.preds.select(p), result.pred_match_sample[p], result.gt.select(g), n_samples,
                               result.config)
         summary = summarize(md, result.config)
         summary.pop("cfg")

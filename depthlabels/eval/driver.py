@@ -8,6 +8,7 @@ matches into the devkit's ``metrics_summary`` and ``metrics_details``.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import time
@@ -16,7 +17,7 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
-from ..errors import ResultsError
+from ..errors import ConfigError, ResultsError
 from ..data.categories import DETECTION_CLASSES
 from .config import DetectionConfig, load_config
 from .containers import EvalBoxes, GroundTruth
@@ -64,7 +65,12 @@ class EvalResult:
     preds, gt : EvalBoxes
         The filtered predictions and ground truth (rows that ``matches`` index).
     pred_sample : ndarray of shape (len(preds),), int64
-        Each filtered prediction's sample index in ``ground_truth.sample_tokens``.
+        Each filtered prediction's sample index in ``ground_truth.sample_tokens`` (the sample
+        it is listed under: its ego pose and racks apply).
+    pred_match_sample : ndarray of shape (len(preds),), int64
+        The sample whose ground truth each filtered prediction is matched against: its own
+        ``sample_token`` field, as in the devkit (-1: no ground-truth sample); equal to
+        ``pred_sample`` unless the file lists boxes under another sample.
     ground_truth : GroundTruth
         The ground truth evaluated against (a subset with ``subset=True``).
     config : DetectionConfig
@@ -82,6 +88,7 @@ class EvalResult:
     preds: EvalBoxes
     gt: EvalBoxes
     pred_sample: np.ndarray
+    pred_match_sample: np.ndarray
     ground_truth: GroundTruth
     config: DetectionConfig
     filter_counts: dict
@@ -154,7 +161,8 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
     preds : EvalBoxes
         Filtered predictions, rows in file order.
     pred_sample : ndarray of shape (len(preds),), int64
-        Each prediction's ground-truth sample index.
+        Each prediction's ground-truth sample index (the sample it is matched in; -1: none, a
+        false positive).
     gt : EvalBoxes
         Filtered ground truth, grouped by sample (``gt.sample`` non-decreasing).
     n_samples : int
@@ -185,10 +193,11 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
                 metric_data[(name, th)] = MetricData.no_predictions()
             matches[name] = ClassMatches(np.zeros(0, np.int64), np.full((len(ths), 0), -1, np.int64), 0)
             continue
-        ptr = np.searchsorted(gt.sample[gi], np.arange(n_samples + 1), side="left").astype(np.int64)
+        ptr = np.searchsorted(gt.sample[gi], np.arange(n_samples + 2), side="left").astype(np.int64)
         order = sort_order(preds.score[pi])
         pi = pi[order]  # visit order from here on: local prediction k is row pi[k]
-        local = greedy_match(np.arange(pi.size, dtype=np.int64), pred_sample[pi], preds.translation[pi, :2], ptr,
+        in_sample = np.where(pred_sample[pi] >= 0, pred_sample[pi], n_samples)  # n_samples: one without GT
+        local = greedy_match(np.arange(pi.size, dtype=np.int64), in_sample, preds.translation[pi, :2], ptr,
                              gt.translation[gi, :2], ths)
         matches[name] = ClassMatches(pi, np.where(local >= 0, gi[np.maximum(local, 0)], -1), npos)
         scores = preds.score[pi]
@@ -213,14 +222,17 @@ def match_classes(preds: EvalBoxes, pred_sample: np.ndarray, gt: EvalBoxes, n_sa
     return metric_data, matches
 
 
-def evaluate(results: str | Path | EvalBoxes, ground_truth: GroundTruth, config: DetectionConfig | str | None = None,
-             *, meta: Mapping | None = None, subset: bool = False, split: str | None = None) -> EvalResult:
+def evaluate(results: str | Path | Mapping | EvalBoxes, ground_truth: GroundTruth,
+             config: DetectionConfig | str | None = None, *, meta: Mapping | None = None, subset: bool = False,
+             split: str | None = None, strict: bool = False) -> EvalResult:
     """nuScenes detection metrics, identical to the devkit's ``DetectionEval``.
 
     Parameters
     ----------
-    results : str, Path or EvalBoxes
-        A results JSON file, or predictions already loaded (:func:`load_results`).
+    results : str, Path, dict or EvalBoxes
+        A results JSON file; the same document in memory (``{"meta": ..., "results":
+        {sample_token: [box, ...]}}``, e.g. from a training loop); or predictions as arrays
+        (:class:`EvalBoxes`, global frame).
     ground_truth : GroundTruth
         From :func:`depthlabels.eval.load_gt` (tables) or :func:`read_gt_json`.
     config : DetectionConfig, str or None
@@ -232,6 +244,9 @@ def evaluate(results: str | Path | EvalBoxes, ground_truth: GroundTruth, config:
         sample is an error, as in the devkit).
     split : str, optional
         Name of the split, for messages.
+    strict : bool
+        Refuse what the devkit evaluates but that looks wrong (a non-unit quaternion, a score
+        above 1, ...) instead of one :class:`~depthlabels.eval.oddities.EvalInputWarning` per kind.
 
     Returns
     -------
@@ -240,19 +255,36 @@ def evaluate(results: str | Path | EvalBoxes, ground_truth: GroundTruth, config:
     Raises
     ------
     ResultsError
-        A malformed results file, or samples that do not match the ground truth.
+        Malformed results (what the devkit refuses; with ``strict`` also its oddities), or
+        samples that do not match the ground truth.
+    ConfigError
+        ``results`` or ``ground_truth`` of another type, or a bad configuration.
     """
     if not isinstance(config, DetectionConfig):
         config = load_config(config or "detection_cvpr_2019")
+    if not isinstance(ground_truth, GroundTruth):
+        raise ConfigError(f"ground_truth: expected a GroundTruth (load_gt, read_gt_json), got "
+                          f"{type(ground_truth).__name__}")
     source = "results"
     if isinstance(results, EvalBoxes):
+        from .loaders import check_boxes
+
+        check_boxes(results, strict=strict)
         preds, meta = results, dict(meta or {})
-    else:
+    elif isinstance(results, Mapping):
+        from .loaders import parse_results
+
+        preds, meta = parse_results(results, config=config, strict=strict)
+    elif isinstance(results, (str, Path)):
         from .loaders import load_results
 
         source = str(results)
-        preds, meta = load_results(results, config)
+        preds, meta = load_results(results, config, strict=strict)
+    else:
+        raise ConfigError(f"results: expected a results file path, a results dict or EvalBoxes, got "
+                          f"{type(results).__name__}")
     gt_all, pred_gt_sample = align_samples(preds, ground_truth, subset=subset, source=source, split=split)
+    pred_match_sample = _match_samples(preds, gt_all, pred_gt_sample)
     n_samples = len(gt_all.sample_tokens)
     gt_rows_sample = gt_all.boxes.sample
 
@@ -260,19 +292,31 @@ def evaluate(results: str | Path | EvalBoxes, ground_truth: GroundTruth, config:
     gt_keep, gt_counts = filter_mask(gt_all.boxes, gt_rows_sample, gt_all, config)
     preds_f = preds.select(pred_keep)
     pred_sample_f = pred_gt_sample[pred_keep]
+    pred_match_f = pred_match_sample[pred_keep]
     gt_f = gt_all.boxes.select(gt_keep)
 
     load_kernels()  # one-time cost of a process (numba cache), kept out of eval_time
     start = time.time()
-    metric_data, matches = match_classes(preds_f, pred_sample_f, gt_f, n_samples, config)
+    metric_data, matches = match_classes(preds_f, pred_match_f, gt_f, n_samples, config)
     summary = summarize(metric_data, config)
     eval_time = time.time() - start
     summary = {**{k: v for k, v in summary.items() if k != "cfg"}, "eval_time": eval_time,
-               "cfg": summary["cfg"], "meta": dict(meta)}
+               "cfg": summary["cfg"], "meta": copy.copy(meta)}
     log.info("evaluated %d predictions against %d GT boxes in %d samples: mAP %.4f, NDS %.4f",
              len(preds_f), len(gt_f), n_samples, summary["mean_ap"], summary["nd_score"])
     return EvalResult(
         summary=summary, metric_data=metric_data, matches=matches, preds=preds_f, gt=gt_f,
-        pred_sample=pred_sample_f, ground_truth=gt_all, config=config,
+        pred_sample=pred_sample_f, pred_match_sample=pred_match_f, ground_truth=gt_all, config=config,
         filter_counts={"pred": pred_counts, "gt": gt_counts}, raw_preds=preds, raw_pred_sample=pred_gt_sample,
     )
+
+
+def _match_samples(preds: EvalBoxes, gt: GroundTruth, pred_gt_sample: np.ndarray) -> np.ndarray:
+    """Per prediction, the ground-truth sample it is matched in: its own ``sample_token`` field
+    (the devkit's ``gt_boxes[pred_box.sample_token]``), -1 when that is no evaluated sample."""
+    if preds.token_sample is None:
+        return pred_gt_sample
+    index = {t: i for i, t in enumerate(gt.sample_tokens)}
+    key_to_gt = np.array([index.get(t, -1) for t in preds.sample_tokens], dtype=np.int64)
+    own = preds.token_sample
+    return np.where(own >= 0, key_to_gt[np.maximum(own, 0)], -1)

@@ -81,12 +81,14 @@ def run_evaluation(
     distance_bins: str | Sequence[float] | None = None,
     subset: bool = False,
     convention_check: bool = True,
+    strict: bool = False,
 ) -> RunOutput:
     """Evaluate ``results`` against a GT JSON file or a dataroot and write everything into ``out``.
 
     Writes ``metrics_summary.json``, ``metrics_details.json``, and with the options
     ``metrics_distance.json``, ``ray_analysis.json``, ``plots/*.png``; the returned
-    :class:`RunOutput` lists them all.
+    :class:`RunOutput` lists them all. ``strict``: refuse the inputs the devkit accepts but that
+    look wrong (see :func:`~depthlabels.eval.loaders.load_results`) instead of warning.
     """
     if (gt_json is None) == (dataroot is None):
         raise ConfigError("ground truth: give either a GT JSON file or a dataroot (with version and split)")
@@ -107,7 +109,7 @@ def run_evaluation(
             raise ConfigError("ground truth: a dataroot needs a version and a split")
         gt = load_gt(dataroot, version, split)
         split_name = split
-    result = evaluate(results, gt, cfg, subset=subset, split=split_name)
+    result = evaluate(results, gt, cfg, subset=subset, split=split_name, strict=strict)
     files = list(write_report(result, out).values())
     texts = [format_summary(result.summary)]
     warnings: list[str] = []

@@ -61,7 +61,7 @@ BAD = [
     ("no_results", lambda d: d.pop("results"), ["no 'results' field"]),
     ("no_meta", lambda d: d.pop("meta"), ["no 'meta' field"]),
     ("results_not_object", lambda d: d.update(results=[]), ["field 'results'"]),
-    ("sample_not_list", lambda d: d["results"].update({T1: {}}), [T1, "list of boxes"]),
+    ("sample_not_list", lambda d: d["results"].update({T1: {"x": 1}}), [T1, "list of boxes"]),
     ("box_not_object", lambda d: d["results"][T1].__setitem__(0, 5), [T1, "box 0", "box object"]),
     *[(f"missing_{k}", _del(k), [T1, "box 0", k, "missing key"]) for k in (
         "sample_token", "translation", "size", "rotation", "velocity", "detection_name", "detection_score",
@@ -70,32 +70,28 @@ BAD = [
     ("rotation_length", _set("rotation", [1.0, 0.0, 0.0]), [T1, "box 0", "'rotation'", "expected 4"]),
     ("velocity_length", _set("velocity", [0.0]), [T1, "box 0", "'velocity'", "expected 2"]),
     ("size_length", _set("size", [1.0, 2.0, 3.0, 4.0]), [T1, "box 0", "'size'", "expected 3"]),
-    ("translation_nan", _set("translation", [math.nan, 0.0, 0.0]), [T1, "box 0", "'translation'", "finite"]),
-    ("translation_inf", _set("translation", [0.0, math.inf, 0.0]), [T1, "box 0", "'translation'", "finite"]),
+    ("translation_nan", _set("translation", [math.nan, 0.0, 0.0]), [T1, "box 0", "'translation'", "NaN"]),
     ("translation_text", _set("translation", ["1", 0.0, 0.0]), [T1, "box 0", "'translation'", "numbers"]),
-    ("size_nan", _set("size", [math.nan, 1.0, 1.0]), [T1, "box 0", "'size'", "finite"]),
-    ("size_inf", _set("size", [1.0, math.inf, 1.0]), [T1, "box 0", "'size'", "finite"]),
-    ("rotation_nan", _set("rotation", [math.nan, 0.0, 0.0, 0.0]), [T1, "box 0", "'rotation'", "finite"]),
-    ("score_nan", _set("detection_score", math.nan), [T1, "box 0", "'detection_score'", "finite"]),
-    ("score_inf", _set("detection_score", math.inf), [T1, "box 0", "'detection_score'", "finite"]),
-    ("score_text", _set("detection_score", "0.5"), [T1, "box 0", "'detection_score'"]),
+    ("size_nan", _set("size", [math.nan, 1.0, 1.0]), [T1, "box 0", "'size'", "NaN"]),
+    ("rotation_nan", _set("rotation", [math.nan, 0.0, 0.0, 0.0]), [T1, "box 0", "'rotation'", "NaN"]),
+    ("score_nan", _set("detection_score", math.nan), [T1, "box 0", "'detection_score'", ">= 0"]),
+    ("score_not_a_number", _set("detection_score", "high"), [T1, "box 0", "'detection_score'", "expected a number"]),
+    ("score_text_nan", _set("detection_score", "nan"), [T1, "box 0", "'detection_score'", ">= 0"]),
+    ("velocity_null", _set("velocity", [None, 0.0]), [T1, "box 0", "'velocity'", "numbers"]),
+    ("translation_beyond_float", _set("translation", [10**400, 0.0, 0.0]), [T1, "box 0", "'translation'", "float64"]),
+    ("score_beyond_float", _set("detection_score", 10**400), [T1, "box 0", "'detection_score'", "float64"]),
+    ("sample_token_not_text", _set("sample_token", 7), [T1, "box 0", "'sample_token'", "string"]),
+    ("num_pts_not_a_number", _set("num_pts", "many"), [T1, "box 0", "'num_pts'", "integer"]),
+    ("num_pts_nan", _set("num_pts", math.nan), [T1, "box 0", "'num_pts'", "integer"]),
+    ("meta_not_object", lambda d: d.update(meta="camera"), ["field 'meta'", "expected an object"]),
+    ("nested_too_deep", '{"meta": {}, "results": {"x": ' + "[" * 100000 + "]" * 100000 + "}}", ["nested too deep"]),
     ("size_zero", _set("size", [0.0, 1.0, 1.0]), [T1, "box 0", "'size'", "positive"]),
     ("size_negative", _set("size", [1.0, -2.0, 1.0]), [T1, "box 0", "'size'", "positive"]),
-    ("quaternion_not_unit", _set("rotation", [2.0, 0.0, 0.0, 0.0]), [T1, "box 0", "'rotation'", "unit quaternion"]),
-    ("quaternion_zero", _set("rotation", [0.0, 0.0, 0.0, 0.0]), [T1, "box 0", "'rotation'", "unit quaternion"]),
     ("unknown_class", _set("detection_name", "vehicle"), [T1, "box 0", "'detection_name'", "unknown class"]),
     ("unknown_attribute", _set("attribute_name", "vehicle.flying"),
      [T1, "box 0", "'attribute_name'", "unknown attribute"]),
-    ("attribute_of_another_class", _set("attribute_name", "pedestrian.moving", T0, 0),
-     [T0, "box 0", "'attribute_name'", "not an attribute of 'car'"]),
-    ("barrier_with_attribute", _set("attribute_name", "vehicle.moving"),
-     [T1, "box 0", "'attribute_name'", "'barrier'"]),
-    ("score_above_one", _set("detection_score", 1.5), [T1, "box 0", "'detection_score'", "[0, 1]"]),
     ("score_below_zero", _set("detection_score", -0.1), [T1, "box 0", "'detection_score'", "[0, 1]"]),
-    ("score_bool", _set("detection_score", True), [T1, "box 0", "'detection_score'"]),
     ("more_than_500_boxes", _too_many, [T1, "box 500", "max_boxes_per_sample"]),
-    ("key_differs_from_sample_token", _rename, [T0, "box 1", "'sample_token'", T1]),
-    ("num_pts_not_int", _set("num_pts", 2.5), [T1, "box 0", "'num_pts'"]),
 ]
 
 
@@ -179,14 +175,13 @@ def test_fast_and_plain_paths_agree(tmp_path):
     assert fast.attribute_names() == ["vehicle.parked", "pedestrian.moving", ""]
 
 
-def test_nan_and_null_velocities_are_accepted_as_unknown(tmp_path):
+def test_nan_velocities_are_accepted_as_unknown(tmp_path):
     doc = _doc()
     _box(doc, T0, 0)["velocity"] = [math.nan, math.nan]
-    _box(doc, T1, 0)["velocity"] = [None, None]
     path = tmp_path / "r.json"
     path.write_text(json.dumps(doc))
     boxes, _ = load_results(path)
-    assert np.isnan(boxes.velocity[[0, 2]]).all() and not np.isnan(boxes.velocity[1]).any()
+    assert np.isnan(boxes.velocity[0]).all() and not np.isnan(boxes.velocity[1:]).any()
 
 
 def test_missing_file_is_a_results_error(tmp_path):

@@ -53,7 +53,7 @@ def _diff(a, b, path="") -> list[str]:
     if isinstance(a, float) or isinstance(b, float):
         if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
             return [f"{path}: {a!r} != {b!r}"]
-        if math.isnan(a) and math.isnan(b):
+        if (math.isnan(a) and math.isnan(b)) or a == b:  # (a == b: also equal infinities)
             return []
         return [] if abs(a - b) <= TOL else [f"{path}: devkit {a!r} != ours {b!r}"]
     return [] if a == b else [f"{path}: devkit {a!r} != ours {b!r}"]
