@@ -12,6 +12,11 @@ Usage:
         (``random.seed(SEED)``, ``np.random.seed(SEED)`` as ``test_delta`` does, default 42),
         written to OUT; prints ``{"results": OUT, "samples": int, "boxes": int}``.
 
+    python devkit_test_inputs.py headings SEED N
+        N quaternions (random, scaled, tiny, zero, negative) and the rotated +x axis the devkit's
+        ``quaternion_yaw`` takes its arctan2 of (``Quaternion(q).rotation_matrix @ [1, 0, 0]``);
+        prints ``{"q": [[w, x, y, z], ...], "axis": [[x, y, z], ...], "yaw": [...]}``.
+
 Nothing of the tests' code is copied: the generators are imported from the installed devkit.
 Everything the devkit prints goes to stderr; stdout carries only the JSON document.
 """
@@ -69,10 +74,24 @@ def mock_submission(dataroot: str, version: str, split: str, out: str, seed: int
             "boxes": sum(len(b) for b in submission["results"].values())}
 
 
+def headings(seed: int, n: int) -> dict:
+    from nuscenes.eval.common.utils import quaternion_yaw
+    from pyquaternion import Quaternion
+
+    rng = np.random.default_rng(seed)
+    q = np.concatenate([rng.random((n, 4)), rng.normal(size=(n, 4)), rng.normal(size=(n, 4)) * 1e-3,
+                        np.array([[1.0, 0, 0, 0], [0, 0, 0, 1.0], [0, 0, 0, 0], [-1.0, 0, 0, 0], [0, 0, 1.0, 0]])])
+    axis = [list(np.dot(Quaternion(list(row)).rotation_matrix, np.array([1, 0, 0]))) for row in q]
+    yaw = [float(quaternion_yaw(Quaternion(list(row)))) for row in q]
+    return {"q": q.tolist(), "axis": [[float(v) for v in a] for a in axis], "yaw": yaw}
+
+
 def main(argv: list[str]) -> None:
     with contextlib.redirect_stdout(sys.stderr):
         if argv[0] == "nd_score":
             doc = nd_score()
+        elif argv[0] == "headings":
+            doc = headings(int(argv[1]), int(argv[2]))
         elif argv[0] == "mock_submission":
             doc = mock_submission(*argv[1:5], *(int(a) for a in argv[5:6]))
         else:
