@@ -5,10 +5,14 @@ from __future__ import annotations
 import contextlib
 import gc
 import itertools
+import mmap
+import os
+import stat
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["gc_paused", "stack_rows"]
+__all__ = ["gc_paused", "stack_rows", "read_input"]
 
 
 @contextlib.contextmanager
@@ -31,3 +35,31 @@ def stack_rows(rows: list, width: int) -> np.ndarray:
     """(N, width) float64 from N tuples of ``width`` numbers (faster than ``np.array`` on tuples)."""
     flat = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.float64, count=len(rows) * width)
     return flat.reshape(len(rows), width)
+
+
+def read_input(path: str | Path, *, limit: int, error: type[Exception], what: str,
+               mapped: bool = False) -> bytes | mmap.mmap:
+    """The bytes of an input file, refused unless it is a regular file of at most ``limit`` bytes.
+
+    A device (``/dev/zero``), FIFO or directory would be read without bound, or block: it is an
+    ``error`` before any byte is read. ``mapped``: a read-only memory map (no copy) instead of
+    the bytes, for a non-empty file.
+
+    Raises
+    ------
+    error
+        Not readable, not a regular file, or larger than ``limit`` (the message names the file).
+    """
+    source = str(path)
+    try:
+        with open(path, "rb") as f:
+            info = os.fstat(f.fileno())
+            if not stat.S_ISREG(info.st_mode):
+                raise error(f"{source}: not a regular file (a device, FIFO or directory); give the {what}")
+            if info.st_size > limit:
+                raise error(f"{source}: {info.st_size} bytes, more than the {limit} bytes a {what} may have")
+            if mapped and info.st_size:
+                return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+            return f.read(limit + 1)
+    except OSError as exc:
+        raise error(f"{source}: cannot read the {what} ({exc.strerror or exc})") from None

@@ -103,6 +103,7 @@ def _gt_from_tables(tables, split, cameras: bool) -> GroundTruth:
         i = rows[many[0]]
         raise DatasetError(f"{ann_path}: record {ann_tokens[i]!r}: field 'attribute_tokens': "
                            f"{cols['n_attributes'][i]} attributes, the evaluation allows at most one")
+    _check_boxes(ann_path, ann_tokens, rows, translation, cols["size"], cols["rotation"])
     velocity = (velocities(cols["prev"], cols["next"], sample_stamp[cols["sample"]], translation)[rows]
                 if translation.size else np.zeros((0, 2)))
     n = rows.size
@@ -161,6 +162,24 @@ def _gt_from_tables(tables, split, cameras: bool) -> GroundTruth:
         source={"dataroot": str(tables.dataroot), "version": tables.version,
                 "split": None if split is None else str(split) if isinstance(split, (str, Path)) else "custom"},
     )
+
+
+def _check_boxes(path: Path, tokens: list[str], rows: np.ndarray, translation: np.ndarray, size: np.ndarray,
+                 rotation: np.ndarray) -> None:
+    """The evaluated annotations' boxes are what the evaluation (and a GT JSON file) can hold:
+    finite centres (the devkit asserts "not NaN"), positive sizes (it asserts them for matched
+    boxes: refused always), finite non-zero quaternions."""
+    checks = (
+        ("translation", ~np.isfinite(translation[rows]).all(axis=1), "not finite (the devkit refuses NaN)"),
+        ("size", ~(np.isfinite(size[rows]) & (size[rows] > 0)).all(axis=1), "not positive and finite"),
+        ("rotation", ~(np.isfinite(rotation[rows]).all(axis=1) & (np.abs(rotation[rows]).sum(axis=1) > 0)),
+         "not a finite non-zero quaternion"),
+    )
+    for field, bad, why in checks:
+        idx = np.flatnonzero(bad)
+        if idx.size:
+            raise DatasetError(f"{path}: record {tokens[rows[idx[0]]]!r}: field {field!r}: {why} "
+                               f"({idx.size} such evaluated annotation(s))")
 
 
 def load_gt(dataroot: str | Path, version: str, split: str | Path | Sequence[str] | None, *,

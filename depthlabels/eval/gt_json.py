@@ -19,20 +19,23 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Any, Union
+from typing import Annotated, Any, Union
 
 import msgspec
 import numpy as np
 
 from ..data.categories import ATTRIBUTE_NAMES, DETECTION_CLASSES
 from ..errors import DatasetError
-from ._bulk import gc_paused, stack_rows
+from ._bulk import gc_paused, read_input, stack_rows
 from .containers import EvalBoxes, GroundTruth
 
-__all__ = ["read_gt_json", "write_gt_json", "GT_FORMAT", "GT_FORMAT_VERSION"]
+__all__ = ["read_gt_json", "write_gt_json", "GT_FORMAT", "GT_FORMAT_VERSION", "MAX_GT_BYTES"]
 
 GT_FORMAT = "depthlabels-gt"
 GT_FORMAT_VERSION = 1
+
+#: Largest GT file read (bytes): the trainval val split writes ~0.1 GB.
+MAX_GT_BYTES = 2 * 1024**3
 
 _LABEL = {name: i for i, name in enumerate(DETECTION_CLASSES)}
 _ATTR = {name: i for i, name in enumerate(ATTRIBUTE_NAMES)}
@@ -94,7 +97,7 @@ class _GTBox(msgspec.Struct, gc=False, forbid_unknown_fields=True):
     size: _Vec3
     rotation: _Quat
     velocity: tuple[Union[float, None], Union[float, None]]
-    num_pts: int
+    num_pts: Annotated[int, msgspec.Meta(ge=-(2**63), le=2**63 - 1)]  # int64
     detection_name: str
     attribute_name: str = ""
 
@@ -142,16 +145,15 @@ def read_gt_json(path: str | Path) -> GroundTruth:
 
 def _read_gt_json(path: str | Path) -> GroundTruth:
     source = str(path)
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise DatasetError(f"{source}: cannot read the GT file ({exc.strerror or exc})") from None
+    data = read_input(path, limit=MAX_GT_BYTES, error=DatasetError, what="GT file")
     try:
         doc = _GT_DECODER.decode(data)
     except msgspec.ValidationError as exc:  # (a subclass of DecodeError)
         raise DatasetError(_explain(source, data, str(exc))) from None
     except msgspec.DecodeError as exc:
         raise DatasetError(f"{source}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise DatasetError(f"{source}: not a GT file: arrays or objects nested too deep to be one") from None
     if doc.format != GT_FORMAT or doc.format_version != GT_FORMAT_VERSION:
         raise DatasetError(f"{source}: field 'format': expected {GT_FORMAT!r} version {GT_FORMAT_VERSION}, "
                            f"got {doc.format!r} version {doc.format_version}")
@@ -265,7 +267,7 @@ def _explain(source: str, data: bytes, message: str) -> str:
     token = f"#{s_index}"
     try:
         token = repr(json.loads(data)["samples"][int(s_index)]["token"])
-    except (ValueError, KeyError, IndexError, TypeError):
+    except (ValueError, KeyError, IndexError, TypeError, RecursionError):
         pass
     where = f"{source}: sample {token}"
     if kind == "boxes":

@@ -28,17 +28,15 @@ import copy
 import json
 import math
 import mmap
-import os
-import stat
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import msgspec
 import numpy as np
 
 from ..errors import ResultsError
 from ..data.categories import ATTRIBUTE_NAMES, CLASS_ATTRIBUTES, DETECTION_CLASSES
-from ._bulk import gc_paused, stack_rows
+from ._bulk import gc_paused, read_input, stack_rows
 from .config import DetectionConfig
 from .containers import EvalBoxes
 from .oddities import Oddities
@@ -248,7 +246,7 @@ class _Box(msgspec.Struct, gc=False):
     detection_name: str
     detection_score: float
     attribute_name: str
-    num_pts: int = -1
+    num_pts: Annotated[int, msgspec.Meta(ge=-_INT64_MAX, le=_INT64_MAX)] = -1  # else the plain path clamps
 
 
 class _Top(msgspec.Struct):
@@ -486,7 +484,7 @@ def load_results(path: str | Path, config: DetectionConfig | None = None, *,
 
 def _load_results(path: str | Path, config: DetectionConfig | None, strict: bool) -> tuple[EvalBoxes, dict]:
     source = str(path)
-    data = _read(path, source)
+    data = read_input(path, limit=MAX_RESULTS_BYTES, error=ResultsError, what="results file", mapped=True)
     max_boxes = 500 if config is None else config.max_boxes_per_sample
     odd = Oddities(source, strict)
     try:
@@ -525,26 +523,6 @@ def _load_buffer(data: bytes | mmap.mmap, source: str, max_boxes: int, odd: Oddi
         for token, cols in zip(chunk, parts):
             columns.add(token, cols)
     return columns.build(), dict(top.meta)
-
-
-def _read(path: str | Path, source: str) -> bytes | mmap.mmap:
-    """The file's bytes: a read-only memory map (no 150 MB copy; the map closes when the last
-    ``msgspec.Raw`` slice of it is dropped), or its contents when it is empty. Anything but a
-    regular file of at most :data:`MAX_RESULTS_BYTES` is refused before reading."""
-    try:
-        with open(path, "rb") as f:
-            info = os.fstat(f.fileno())
-            if not stat.S_ISREG(info.st_mode):
-                raise ResultsError(f"{source}: not a regular file (a device, FIFO or directory); give the "
-                                   "results JSON file")
-            if info.st_size > MAX_RESULTS_BYTES:
-                raise ResultsError(f"{source}: {info.st_size} bytes, more than the {MAX_RESULTS_BYTES} a results "
-                                   "file may have (500 boxes per sample)")
-            if info.st_size == 0:
-                return b""
-            return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-    except OSError as exc:
-        raise ResultsError(f"{source}: cannot read the results file ({exc.strerror or exc})") from None
 
 
 def _loads(data: bytes, source: str) -> Any:
