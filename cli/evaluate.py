@@ -6,16 +6,14 @@ import warnings
 
 import click
 
-from cli._options import library_errors_exit_2
+from ._options import dataset_options
 
 
 @click.command("eval")
 @click.argument("results", type=click.Path(dir_okay=False))
 @click.option("--dataroot", type=click.Path(file_okay=False), default=None,
-              help="nuScenes-format dataroot (DATAROOT/VERSION/*.json); needs --version and --split.")
-@click.option("--version", default="v1.0-trainval", show_default=True, help="Table version under the dataroot.")
-@click.option("--split", default="val", show_default=True,
-              help="Split name (train, val, mini_val, ... or a key of VERSION/splits.json) or a file of scene names.")
+              help="nuScenes-format dataroot (DATAROOT/VERSION/*.json).")
+@dataset_options("validation")
 @click.option("--gt", "gt_json", type=click.Path(dir_okay=False), default=None,
               help="A GT JSON file from `depthlabels gt` (instead of --dataroot).")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Output folder.")
@@ -32,7 +30,6 @@ from cli._options import library_errors_exit_2
 @click.option("--strict", is_flag=True,
               help="Refuse what the devkit evaluates but looks wrong (non-unit quaternions, scores above 1, ...; "
                    "docs/eval.md) instead of one warning per kind.")
-@library_errors_exit_2
 def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray_analysis, ray_angle,
              distance_bins, subset, no_convention_check, strict):
     """Evaluate RESULTS.json (nuScenes submission format) against --dataroot or --gt.

@@ -1,6 +1,6 @@
 """Readers for mmdet3d-style info pkls → :class:`~depthlabels.data.info.SampleInfo`.
 
-Three layouts are recognised (:func:`read_mmdet3d_infos` picks by the pkl's keys):
+Three layouts are recognised (:func:`load_info_pkl` picks by the pkl's keys):
 
 ``v2`` (mmdet3d >= 1.1, ``{"metainfo", "data_list"}``)
     ``images[CAM].cam2img`` (3x3) and ``lidar2cam`` (4x4, which already contains the ego motion
@@ -20,18 +20,15 @@ Three layouts are recognised (:func:`read_mmdet3d_infos` picks by the pkl's keys
     ``calibrated_sensor`` and ``ego_pose``, ``ann_infos`` = ``sample_annotation`` records
     (global frame, size ``w, l, h``) with ``category_name`` and a global ``velocity``.
 
-:func:`load_info_pkl` (alias :func:`read_mmdet3d_infos`) reads a pkl into SampleInfos.
-Unpickling never imports mmdet3d (or anything else): :func:`unpickle_info` resolves only
-numpy's array / scalar / dtype reconstructors and a few builtins, and refuses the rest.
+:func:`load_info_pkl` reads a pkl into SampleInfos.
+Unpickling never imports mmdet3d (or anything else) and admits no object arrays:
+:func:`depthlabels.data.info_pickle.unpickle_info`.
 """
 
 from __future__ import annotations
 
-import importlib
-import io
 import math
 import os
-import pickle
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -39,68 +36,14 @@ import numpy as np
 
 from ..errors import DatasetError
 from .categories import CATEGORY_TO_DETECTION, DETECTION_CLASSES, MMDET3D_CLASSES
+from .gt_rules import keep_boxes, velocity_to_lidar
 from .info import CameraInfo, GTBoxes, LidarInfo, SampleInfo
+from .info_pickle import unpickle_info
 
-__all__ = ["load_info_pkl", "read_mmdet3d_infos", "unpickle_info", "info_format", "MMDET3D_CLASSES"]
+__all__ = ["load_info_pkl", "info_format", "MMDET3D_CLASSES"]
 
 #: nuScenes camera images are all 1600 x 900; v2 pkls of dataset "nuscenes" without sizes use it.
 NUSCENES_IMAGE_SIZE = (900, 1600)
-
-
-# -- restricted unpickling -----------------------------------------------------------------------
-def _numpy_core(name: str) -> str:
-    # pkls written under numpy 1 name numpy.core.*, numpy 2 renamed it numpy._core (the old
-    # name still imports but warns)
-    return name.replace("numpy.core", "numpy._core", 1) if np.lib.NumpyVersion(np.__version__) >= "2.0.0" else name
-
-
-_ALLOWED = {
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
-    ("numpy._core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "scalar"),
-    ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
-    ("numpy", "ndarray"), ("numpy", "dtype"),
-    ("_codecs", "encode"),
-    ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "slice"), ("builtins", "complex"),
-    ("collections", "OrderedDict"),
-}
-
-
-class _NumpyOnlyUnpickler(pickle.Unpickler):
-    def __init__(self, file, path: Path):
-        super().__init__(file)
-        self._path = path
-
-    def find_class(self, module: str, name: str) -> Any:
-        if (module, name) in _ALLOWED:
-            return getattr(importlib.import_module(_numpy_core(module)), name)
-        if module in ("numpy.dtypes", "numpy._core.dtypes", "numpy.core.dtypes") and name.endswith("DType"):
-            return getattr(importlib.import_module("numpy.dtypes"), name)
-        raise DatasetError(f"{self._path}: the pickle references {module}.{name}; only numpy arrays, numpy "
-                           "scalars and plain Python containers are unpickled (nothing else is imported or run)")
-
-
-def unpickle_info(path: str | Path) -> Any:
-    """Unpickle an info file, allowing only numpy arrays / scalars / dtypes and builtins.
-
-    Raises
-    ------
-    DatasetError
-        Missing or unreadable file, a corrupt pickle, or one that references any other class or
-        function (which is then neither imported nor called).
-    """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: info pkl not found") from None
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read info pkl: {exc.strerror or exc}") from None
-    try:
-        return _NumpyOnlyUnpickler(io.BytesIO(data), path).load()
-    except DatasetError:
-        raise
-    except Exception as exc:  # pickle raises many types for corrupt input
-        raise DatasetError(f"{path}: not a readable pickle ({type(exc).__name__}: {exc})") from None
 
 
 def info_format(obj: Any) -> str:
@@ -179,8 +122,6 @@ def load_info_pkl(
                            f"{': ' + exc.detail if exc.detail else ''}") from None
 
 
-read_mmdet3d_infos = load_info_pkl
-
 
 class _MissingField(Exception):
     def __init__(self, token: str, field: str, detail: str = ""):
@@ -235,19 +176,6 @@ def _micro(ts: Any) -> int:
     return int(round(value * 1e6)) if value < 1e11 else int(round(value))
 
 
-def _select(detection: list[str], points: np.ndarray | None, valid: np.ndarray | None, classes, min_points):
-    keep = np.ones(len(detection), dtype=bool)
-    if classes is not None:
-        wanted = set(classes)
-        keep &= np.array([d in wanted for d in detection], dtype=bool)
-    if min_points is not None:
-        if points is not None:
-            keep &= points >= min_points
-        elif valid is not None and min_points >= 1:
-            keep &= valid
-    return keep
-
-
 # -- v2 ----------------------------------------------------------------------------------------------
 def _from_v2(info, label_names, *, data_root, classes, min_points, image_size) -> SampleInfo:
     from ..geometry import intrinsics_4x4
@@ -285,7 +213,7 @@ def _from_v2(info, label_names, *, data_root, classes, min_points, image_size) -
     valid = np.array([bool(ins.get("bbox_3d_isvalid", True)) for ins in instances], dtype=bool)
     velocity = np.array([ins.get("velocity", (math.nan, math.nan)) for ins in instances],
                         dtype=np.float64).reshape(n, 2)
-    keep = _select(detection, n_lidar + n_radar if has_points else None, valid, classes, min_points)
+    keep = keep_boxes(detection, n_lidar + n_radar if has_points else None, valid, classes, min_points)
     from ..boxes import boxes_from_mmdet3d
 
     gt = GTBoxes.build(
@@ -351,7 +279,7 @@ def _from_legacy(info, *, data_root, classes, min_points, image_size, legacy_box
     n_radar = np.asarray(info.get("num_radar_pts", np.zeros(n)), dtype=np.int64).reshape(n)
     valid = np.asarray(info.get("valid_flag", np.ones(n, dtype=bool)), dtype=bool).reshape(n)
     velocity = np.asarray(info.get("gt_velocity", np.full((n, 2), np.nan)), dtype=np.float64).reshape(n, 2)
-    keep = _select(detection, n_lidar + n_radar if has_points else None, valid, classes, min_points)
+    keep = keep_boxes(detection, n_lidar + n_radar if has_points else None, valid, classes, min_points)
     from ..boxes import boxes_from_mmdet3d
 
     gt = GTBoxes.build(
@@ -408,7 +336,7 @@ def _from_records(info, *, data_root, classes, min_points, image_size) -> Sample
     detection = [CATEGORY_TO_DETECTION.get(c, "") for c in category]
     n_lidar = np.array([a.get("num_lidar_pts", -1) for a in anns], dtype=np.int64)
     n_radar = np.array([a.get("num_radar_pts", 0) for a in anns], dtype=np.int64)
-    keep = _select(detection, n_lidar + n_radar, None, classes, min_points)
+    keep = keep_boxes(detection, n_lidar + n_radar, None, classes, min_points)
     kept = [a for a, k in zip(anns, keep) if k]
     n = len(kept)
     boxes = boxes_from_annotations(
@@ -418,9 +346,7 @@ def _from_records(info, *, data_root, classes, min_points, image_size) -> Sample
         lidar_calib, lidar_pose,
     )
     velocity_global = np.array([a.get("velocity", (math.nan,) * 3) for a in kept], dtype=np.float64).reshape(n, 3)
-    v = velocity_global.copy()
-    v[:, 2] = 0.0
-    velocity = (v @ ego2global[:3, :3] @ lidar2ego[:3, :3])[:, :2]
+    velocity = velocity_to_lidar(velocity_global, lidar2ego, ego2global)
     gt = GTBoxes.build(
         boxes,
         category=[c for c, k in zip(category, keep) if k],

@@ -36,7 +36,6 @@ ODDITY_KINDS: dict[str, str] = {
     "attribute_class": "an attribute of another class (scored as a wrong attribute, as the devkit does)",
     "boxes_object": "an empty object instead of a list of boxes (no boxes, as the devkit reads it)",
     "meta_list": "a 'meta' that is a list, not an object (kept as given, as the devkit does)",
-    "absent_scenes": "split scenes absent from the tables (the present ones are evaluated, as the devkit does)",
 }
 
 

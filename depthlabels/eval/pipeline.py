@@ -107,7 +107,7 @@ def run_evaluation(
 
         if not version or not split:
             raise ConfigError("ground truth: a dataroot needs a version and a split")
-        gt = load_gt(dataroot, version, split)
+        gt = load_gt(dataroot, version, split, strict=strict)
         split_name = split
     result = evaluate(results, gt, cfg, subset=subset, split=split_name, strict=strict)
     files = list(write_report(result, out).values())

@@ -22,7 +22,7 @@ ROWS = [{"s": 0, "t": (10.0, 0.0), "name": "car", "attr": "vehicle.parked", "sco
 
 
 def _cli(*args):
-    from cli.main import cli
+    from depthlabels.cli.main import cli
 
     return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
 
