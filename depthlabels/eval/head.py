@@ -32,6 +32,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..data.categories import CAMERA_ONLY_META, DETECTION_CLASSES, PETR_CLASS_NAMES
+from .._parse import parse_boxes
 from ..errors import ConfigError
 from ..geometry import quaternion_multiply, rotation_to_quaternion
 
@@ -196,8 +197,10 @@ def encode_boxes(boxes: np.ndarray, velocity: np.ndarray | None = None, *,
     ndarray of shape (N, 10), float64
     """
     _check_convention(box_convention)
-    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
-    v = np.zeros((b.shape[0], 2)) if velocity is None else np.asarray(velocity, dtype=np.float64).reshape(-1, 2)
+    b = parse_boxes(boxes, "boxes")
+    v = np.zeros((b.shape[0], 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
+    if v.shape != (b.shape[0], 2):
+        raise ConfigError(f"velocity: expected shape ({b.shape[0]}, 2) (m/s, LiDAR frame), got {v.shape}")
     if box_convention == "mmdet3d":
         d0, d1, yaw = b[:, 3], b[:, 4], b[:, 6]
     else:

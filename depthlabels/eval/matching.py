@@ -126,7 +126,9 @@ def quaternion_yaw(rotation: np.ndarray) -> np.ndarray:
     ndarray of shape (N,), float64
         Yaw in (-π, π].
     """
-    q = np.ascontiguousarray(rotation, dtype=np.float64).reshape(-1, 4)
+    q = np.ascontiguousarray(rotation, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise ConfigError(f"quaternion_yaw: rotation: expected shape (N, 4) as (w, x, y, z), got {q.shape}")
     heading = _heading_kernel(q)
     return np.arctan2(heading[:, 1], heading[:, 0])
 
@@ -154,13 +156,19 @@ def sort_order(score: np.ndarray) -> np.ndarray:
     ndarray of shape (P,), int64
         Indices into ``score``; among equal scores the larger index comes first.
     """
+    score = np.asarray(score, dtype=np.float64)
+    if score.ndim != 1:
+        raise ConfigError(f"sort_order: score: expected shape (P,), got {score.shape}")
     return np.argsort(score, kind="stable")[::-1].astype(np.int64)
 
 
 def distance_xy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """xy centre distance (m) of (N, >=2) arrays, rounded as the matching kernel does."""
-    a = np.ascontiguousarray(a[:, :2], dtype=np.float64)
-    b = np.ascontiguousarray(b[:, :2], dtype=np.float64)
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] < 2 or a.shape[0] != b.shape[0] or b.ndim != 2 or b.shape[1] < 2:
+        raise ConfigError(f"distance_xy: expected two (N, >=2) arrays of one length, got {a.shape} and {b.shape}")
+    a = np.ascontiguousarray(a[:, :2])
+    b = np.ascontiguousarray(b[:, :2])
     zero = np.zeros(a.shape[0])
     ones = np.ones((a.shape[0], 3))
     return _pair_errors_kernel(a, b, a, a, ones, ones, zero, zero, 2 * math.pi)[0]
@@ -228,9 +236,15 @@ def pair_errors(pred_xy, gt_xy, pred_vel, gt_vel, pred_wlh, gt_wlh, pred_yaw, gt
         Centre distance (m), velocity error (m/s), ``1 - IoU`` of aligned boxes, and the
         absolute yaw difference (rad) in [0, π].
     """
-    def c(x, width=None):
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        return x.reshape(-1, width) if width else x.reshape(-1)
-
-    return _pair_errors_kernel(c(pred_xy, 2), c(gt_xy, 2), c(pred_vel, 2), c(gt_vel, 2),
-                               c(pred_wlh, 3), c(gt_wlh, 3), c(pred_yaw), c(gt_yaw), float(period))
+    m = np.shape(pred_xy)[0] if np.ndim(pred_xy) else -1
+    arrays = {"pred_xy": (pred_xy, (m, 2)), "gt_xy": (gt_xy, (m, 2)), "pred_vel": (pred_vel, (m, 2)),
+              "gt_vel": (gt_vel, (m, 2)), "pred_wlh": (pred_wlh, (m, 3)), "gt_wlh": (gt_wlh, (m, 3)),
+              "pred_yaw": (pred_yaw, (m,)), "gt_yaw": (gt_yaw, (m,))}
+    for name, (value, shape) in arrays.items():
+        if np.shape(value) != shape:
+            raise ConfigError(f"pair_errors: {name}: expected shape {shape}, got {np.shape(value)}")
+    if isinstance(period, bool) or not isinstance(period, (int, float, np.floating)) or not period > 0:
+        raise ConfigError(f"pair_errors: period: expected a positive angle (rad), got {period!r}")
+    c = {name: np.ascontiguousarray(value, dtype=np.float64) for name, (value, _) in arrays.items()}
+    return _pair_errors_kernel(c["pred_xy"], c["gt_xy"], c["pred_vel"], c["gt_vel"], c["pred_wlh"], c["gt_wlh"],
+                               c["pred_yaw"], c["gt_yaw"], float(period))

@@ -16,6 +16,7 @@ from typing import Mapping
 
 import numpy as np
 
+from ..errors import ConfigError
 from .config import TP_METRICS, DetectionConfig
 
 __all__ = [
@@ -74,8 +75,19 @@ class MetricData:
         """The devkit's serialisation (metrics_details.json entry)."""
         return {name: getattr(self, name).tolist() for name in _FIELDS}
 
+    def __post_init__(self) -> None:
+        for name in _FIELDS:
+            shape = np.shape(getattr(self, name))
+            if shape != (NELEM,):
+                raise ConfigError(f"MetricData.{name}: expected shape ({NELEM},) (one value per recall point), "
+                                  f"got {shape}")
+
     @classmethod
     def from_dict(cls, content: Mapping[str, list[float]]) -> "MetricData":
+        """From the devkit's serialisation (a metrics_details.json entry)."""
+        missing = [name for name in _FIELDS if name not in content]
+        if missing:
+            raise ConfigError(f"MetricData: missing key(s) {missing}")
         return cls(**{name: np.asarray(content[name], dtype=np.float64) for name in _FIELDS})
 
 
@@ -92,6 +104,8 @@ def cummean(x: np.ndarray) -> np.ndarray:
         ``mean(x[:i+1])`` over the non-NaN entries (0 while there are none).
     """
     x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 1:
+        raise ConfigError(f"cummean: expected a 1-D array, got shape {x.shape}")
     isnan = np.isnan(x)
     if int(isnan.sum()) == len(x):
         return np.ones(len(x))
@@ -120,9 +134,24 @@ def accumulate(score_sorted: np.ndarray, is_tp: np.ndarray, npos: int,
     -------
     MetricData
     """
-    if npos == 0 or not np.any(is_tp):
+    is_tp = np.asarray(is_tp)
+    score_sorted = np.asarray(score_sorted, dtype=np.float64)
+    if is_tp.ndim != 1 or score_sorted.shape != is_tp.shape:
+        raise ConfigError(f"accumulate: score_sorted and is_tp must be 1-D of one length, got {score_sorted.shape} "
+                          f"and {is_tp.shape}")
+    is_tp = is_tp.astype(bool)
+    n_tp = int(is_tp.sum())
+    if isinstance(npos, bool) or not isinstance(npos, (int, np.integer)) or npos < 0 or 0 < npos < n_tp:
+        raise ConfigError(f"accumulate: npos: expected 0 (no ground truth) or an integer >= the {n_tp} true "
+                          f"positives, got {npos!r}")
+    if np.any(np.diff(score_sorted) > 0):
+        raise ConfigError("accumulate: score_sorted must be in visit order (non-increasing scores)")
+    for key in TP_METRICS:
+        if key not in errors or np.shape(errors[key]) != (n_tp,):
+            raise ConfigError(f"accumulate: errors[{key!r}]: expected shape ({n_tp},) (one per true positive), got "
+                              f"{np.shape(errors[key]) if key in errors else 'nothing'}")
+    if npos == 0 or n_tp == 0:
         return MetricData.no_predictions()
-    is_tp = np.asarray(is_tp, dtype=bool)
     tp = np.cumsum(is_tp).astype(float)
     fp = np.cumsum(~is_tp).astype(float)
     conf = np.asarray(score_sorted, dtype=np.float64)
@@ -141,8 +170,41 @@ def accumulate(score_sorted: np.ndarray, is_tp: np.ndarray, npos: int,
     return MetricData(recall=rec_interp, precision=prec, confidence=conf, **curves)
 
 
+def _check_fraction(name: str, value: float, *, upper_open: bool = False) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or \
+            not (0 <= value < 1 if upper_open else 0 <= value <= 1):
+        raise ConfigError(f"{name}: expected a number in [0, {'1)' if upper_open else '1]'}, got {value!r}")
+
+
+def _check_metric_data(md: object) -> None:
+    if not isinstance(md, MetricData):
+        raise ConfigError(f"md: expected a MetricData, got {type(md).__name__}")
+
+
 def calc_ap(md: MetricData, min_recall: float, min_precision: float) -> float:
-    """Average precision above ``min_recall``, with precision clipped at ``min_precision``."""
+    """Average precision above ``min_recall``, with precision clipped at ``min_precision``.
+
+    Parameters
+    ----------
+    md : MetricData
+    min_recall : float
+        In [0, 1] (the devkit asserts it).
+    min_precision : float
+        In [0, 1).
+
+    Returns
+    -------
+    float
+        In [0, 1].
+
+    Raises
+    ------
+    ConfigError
+        ``md`` not a MetricData, or a bound out of its range.
+    """
+    _check_metric_data(md)
+    _check_fraction("min_recall", min_recall)
+    _check_fraction("min_precision", min_precision, upper_open=True)
     prec = np.copy(md.precision)
     prec = prec[round(100 * min_recall) + 1:]
     prec -= min_precision
@@ -151,7 +213,30 @@ def calc_ap(md: MetricData, min_recall: float, min_precision: float) -> float:
 
 
 def calc_tp(md: MetricData, min_recall: float, metric_name: str) -> float:
-    """Mean TP error between ``min_recall`` (excluded) and the largest recall reached (included)."""
+    """Mean TP error between ``min_recall`` (excluded) and the largest recall reached (included).
+
+    Parameters
+    ----------
+    md : MetricData
+    min_recall : float
+        In [0, 1].
+    metric_name : str
+        One of ``TP_METRICS``.
+
+    Returns
+    -------
+    float
+        The mean error (1.0 when the largest recall is below ``min_recall``).
+
+    Raises
+    ------
+    ConfigError
+        ``md`` not a MetricData, ``min_recall`` out of [0, 1], an unknown metric.
+    """
+    _check_metric_data(md)
+    _check_fraction("min_recall", min_recall)
+    if metric_name not in TP_METRICS:
+        raise ConfigError(f"metric_name: expected one of {list(TP_METRICS)}, got {metric_name!r}")
     first_ind = round(100 * min_recall) + 1
     last_ind = md.max_recall_ind
     if last_ind < first_ind:
@@ -178,6 +263,11 @@ def summarize(md: Mapping[tuple[str, float], MetricData], config: DetectionConfi
         ``label_aps``, ``mean_dist_aps``, ``mean_ap``, ``label_tp_errors``, ``tp_errors``,
         ``tp_scores``, ``nd_score`` and ``cfg``, keyed and ordered as the devkit writes them.
     """
+    if not isinstance(config, DetectionConfig):
+        raise ConfigError(f"config: expected a DetectionConfig, got {type(config).__name__}")
+    missing = [(name, th) for name in config.class_names for th in config.dist_ths if (name, th) not in md]
+    if missing:
+        raise ConfigError(f"md: no MetricData for {missing[:3]} ({len(missing)} (class, threshold) pairs missing)")
     label_aps: dict[str, dict[str, float]] = {}
     label_tp: dict[str, dict[str, float]] = {}
     for name in config.class_names:

@@ -123,3 +123,12 @@ def test_round_trip_gt_encode_decode_eval_is_perfect(tmp_path, synth_gt, convent
                 # LiDAR is tilted by ~0.01 deg: orientation and velocity come back within that
                 tol = {"orient_err": 1e-3, "vel_err": 5e-3}.get(metric, 1e-6)
                 assert err == pytest.approx(0.0, abs=tol), (name, metric, err)
+
+
+def test_encode_boxes_checks_shapes():
+    from depthlabels.eval.head import encode_boxes
+
+    with pytest.raises(ConfigError, match=r"boxes: expected shape \(N, 7\)"):
+        encode_boxes(np.ones((3, 5)))
+    with pytest.raises(ConfigError, match=r"velocity: expected shape \(3, 2\)"):
+        encode_boxes(np.ones((3, 7)), np.zeros((2, 2)))
