@@ -2,13 +2,16 @@
 
 The pipeline (one module each): :mod:`.config` (settings and class rules), :mod:`.containers`
 (the box and ground-truth arrays), :mod:`.loaders` (results JSON → arrays, validated),
+:mod:`.oddities` (what the devkit accepts but looks wrong: warnings, or errors with ``strict``),
 :mod:`.groundtruth` (GT from the tables, decoded by :mod:`.annotation_columns`), :mod:`.gt_json`
 (the table-free GT file), :mod:`.filters` (class range, zero points, bike racks),
 :mod:`.matching` (numba greedy matching), :mod:`.metrics` (PR curves, AP, TP errors, NDS),
-:mod:`.driver` (``evaluate``), :mod:`.report` (JSON files and the printed table); analyses on
-top: :mod:`.distance` (per-distance bins), :mod:`.rays` (false positives along the viewing ray),
-:mod:`.conventions` (swapped w/l, yaw offsets, LiDAR-frame files), :mod:`.plots` (PNG curves);
-and :mod:`.head`, which decodes a DETR-style head's raw outputs into a results file.
+:mod:`.driver` (``evaluate``: a file, a results dict or arrays), :mod:`.metric`
+(``DetectionMetric``: ``update`` / ``compute`` from a training loop), :mod:`.report` (JSON files
+and the printed table); analyses on top: :mod:`.distance` (per-distance bins), :mod:`.rays`
+(false positives along the viewing ray), :mod:`.conventions` (swapped w/l, yaw offsets,
+LiDAR-frame files), :mod:`.plots` (PNG curves); and :mod:`.head`, which decodes a DETR-style
+head's raw outputs into a results file.
 
 Examples
 --------
@@ -35,6 +38,8 @@ _LAZY = {
     "read_gt_json": "gt_json",
     "write_gt_json": "gt_json",
     "evaluate": "driver",
+    "DetectionMetric": "metric",
+    "EvalInputWarning": "oddities",
     "EvalResult": "driver",
     "MetricData": "metrics",
     "write_report": "report",
