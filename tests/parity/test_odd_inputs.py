@@ -132,3 +132,28 @@ def test_as_the_devkit(odd, name, mutate, evaluates, what):
     assert not diffs, "\n".join(diffs[:20])
     with pytest.raises(ResultsError, match="strict"):
         evaluate(path, gt, strict=True)
+
+
+def test_split_scenes_absent_from_the_tables(tmp_path):
+    """A partial copy (mini_val names a scene the tables lack): the devkit evaluates the scenes
+    present; so do we, with one warning naming the counts; strict refuses."""
+    from depthlabels.errors import DatasetError
+
+    ds = synthetic_tables(2, 4, 5, "v1.0-mini", boxes_per_sample=12, sweeps=0)
+    write_tables(tmp_path / "data", ds)
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(synthetic_results(ds, seed=3)))
+    listing = tmp_path / "cases.json"
+    listing.write_text(json.dumps([{"name": "partial", "dataroot": str(tmp_path / "data"), "version": ds.version,
+                                    "eval_set": "mini_val", "results": str(path), "out": str(tmp_path / "dk")}]))
+    (devkit,) = run_devkit("eval_parity.py", str(listing))
+    assert "error" not in devkit, devkit.get("traceback")
+    with pytest.warns(EvalInputWarning, match="absent") as caught:
+        gt = load_gt(tmp_path / "data", ds.version, "mini_val")
+    assert len(caught) == 1 and "1 of 2" in str(caught[0].message)
+    result = evaluate(path, gt)
+    expected = {k: v for k, v in devkit["summary"].items() if k not in ("eval_time", "cfg")}
+    got = json.loads(json.dumps({k: v for k, v in result.summary.items() if k not in ("eval_time", "cfg")}))
+    assert not _diff(expected, got) and 0 < got["mean_ap"] < 1
+    with pytest.raises(DatasetError, match="strict"):
+        load_gt(tmp_path / "data", ds.version, "mini_val", strict=True)
