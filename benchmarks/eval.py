@@ -6,9 +6,11 @@ up to ``--preds-per-sample``) is evaluated
 
 * by the devkit (``.venv-devkit``): ``NuScenes(...)`` + ``DetectionEval(...)`` +
   ``main(render_curves=False)``, and its ``evaluate()`` step alone;
-* by depthlabels from the tables (``load_gt`` + ``evaluate`` + writing the JSON files), from a
-  GT JSON file (``depthlabels gt`` output), and its evaluate step alone (matching + metrics,
-  the devkit's ``evaluate()`` scope);
+* by depthlabels: the CLI as a user runs it (``depthlabels eval RESULTS --dataroot ...``, default
+  options, which read the ground truth and decode the results in two processes), the library
+  from the tables (``load_gt`` + ``evaluate`` + writing the JSON files, sequential), from a GT
+  JSON file (``depthlabels gt`` output), and its evaluate step alone (matching + metrics, the
+  devkit's ``evaluate()`` scope);
 
 each in its own subprocess, whose peak RSS is read with ``os.wait4`` (the parent stays small and
 generates the data in a child too: Linux carries the parent's RSS into a forked child's
@@ -38,8 +40,20 @@ DEVKIT_PY = os.environ.get("DEPTHLABELS_DEVKIT_PYTHON", str(REPO / ".venv-devkit
 OURS = r"""
 import json, sys, time
 t0 = time.perf_counter()
-from depthlabels.eval import evaluate, load_gt, read_gt_json, write_report
 mode, root, version, split, results, out, gt_json = sys.argv[1:8]
+if mode == "cli":  # what a user runs: `depthlabels eval RESULTS --dataroot ... --out ...`, default options
+    import contextlib, io
+    from depthlabels.cli.main import main
+    with contextlib.redirect_stdout(io.StringIO()):
+        try:
+            main(["eval", results, "--dataroot", root, "--version", version, "--split", split, "--out", out])
+        except SystemExit as exc:
+            assert not exc.code, exc.code
+    summary = json.load(open(out + "/metrics_summary.json"))
+    json.dump({"total_s": time.perf_counter() - t0, "evaluate_s": summary["eval_time"], "summary": summary},
+              sys.stdout)
+    sys.exit(0)
+from depthlabels.eval import evaluate, load_gt, read_gt_json, write_report
 t1 = time.perf_counter()
 gt = load_gt(root, version, split) if mode == "tables" else read_gt_json(gt_json)
 t2 = time.perf_counter()
@@ -165,7 +179,11 @@ def main() -> None:
                                             str(work / "ours_tables"), ""], args.repeats)
     ours_g, ours_g_wall, ours_g_rss = best([py, "-c", OURS, "gt", str(root), version, split, str(results),
                                             str(work / "ours_gt"), str(gt_json)], args.repeats)
+    ours_c, ours_c_wall, ours_c_rss = best([py, "-c", OURS, "cli", str(root), version, split, str(results),
+                                            str(work / "ours_cli"), ""], args.repeats)
     print(f"fastest of {args.repeats} runs each (ours), {args.devkit_repeats} (devkit); wall time of the process")
+    print(f"ours (CLI):     total {ours_c_wall:7.2f} s (`depthlabels eval --dataroot`, default options: the "
+          f"convention check, GT and results read in parallel), peak {ours_c_rss:7.0f} MiB (the largest process)")
     print(f"ours (tables):  total {ours_t_wall:7.2f} s (GT {ours_t['gt_s']:.2f} s, eval + write "
           f"{ours_t['eval_and_write_s']:.2f} s), evaluate step {ours_t['evaluate_s']:.3f} s, peak {ours_t_rss:7.0f} MiB")
     print(f"ours (GT JSON): total {ours_g_wall:7.2f} s (GT {ours_g['gt_s']:.2f} s), evaluate step "
@@ -179,11 +197,13 @@ def main() -> None:
     print(f"devkit:         total {dk_wall:7.2f} s (NuScenes {dk['load_s']:.1f} s, DetectionEval init "
           f"{dk['init_s']:.1f} s, main {dk['main_s']:.1f} s), evaluate step {dk['evaluate_s']:.2f} s, "
           f"peak {dk_rss:7.0f} MiB")
-    diff = max(_max_diff(dk["summary"], ours_t["summary"]), _max_diff(dk["summary"], ours_g["summary"]))
+    diff = max(_max_diff(dk["summary"], ours_t["summary"]), _max_diff(dk["summary"], ours_g["summary"]),
+               _max_diff(dk["summary"], ours_c["summary"]))
     print(f"max |devkit - ours| over metrics_summary: {diff:.3g} (mAP {dk['summary']['mean_ap']:.4f}, "
           f"NDS {dk['summary']['nd_score']:.4f})")
     print("ratios (devkit / ours):")
-    print(f"  end to end, from the tables : {dk_wall / ours_t_wall:7.1f}x   (goal >= 20x)")
+    print(f"  end to end, the CLI         : {dk_wall / ours_c_wall:7.1f}x   (goal >= 20x)")
+    print(f"  end to end, from the tables : {dk_wall / ours_t_wall:7.1f}x   (library, sequential)")
     print(f"  end to end, from a GT JSON  : {dk_wall / ours_g_wall:7.1f}x")
     print(f"  evaluate step               : {dk['evaluate_s'] / ours_t['evaluate_s']:7.1f}x   (goal >= 100x)")
     print(f"  peak memory, tables         : {ours_t_rss / dk_rss:7.2f} of the devkit's   (goal <= 0.33)")

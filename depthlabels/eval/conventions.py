@@ -9,7 +9,8 @@ each mistake had been made and undone:
 * yaw + π/2, yaw - π/2, yaw + π → the mean orientation error over the pairs of classes with an
   orientation error (each class with its own period);
 * LiDAR → global (when the ground truth carries ``lidar2global``): all predictions are moved,
-  filtered and matched again, and the number of matches compared.
+  filtered and matched again, and the number of matches compared (over at most 500 samples,
+  evenly spread).
 
 A warning is returned (and logged) when a variant cuts the mean error by more than half (or,
 for the frame, more than doubles the matches and reaches 10 % recall). The metrics are never
@@ -84,7 +85,8 @@ def convention_scores(result: EvalResult) -> dict:
     dict
         ``{"pairs", "scale_err": {"as_given", "wl_swapped"}, "orient_err": {"as_given",
         "yaw+pi/2", "yaw-pi/2", "yaw+pi"}, "frame": {"matches", "matches_lidar_to_global",
-        "num_gt"} or None}``.
+        "num_gt", "samples"} or None}``; the frame counts are over ``samples`` evenly spread
+        samples (at most :data:`FRAME_CHECK_SAMPLES`).
     """
     p, g, codes = _pairs(result)
     size = result.preds.size[p]
@@ -100,27 +102,40 @@ def convention_scores(result: EvalResult) -> dict:
     for label, offset in (("yaw+pi/2", math.pi / 2), ("yaw-pi/2", -math.pi / 2), ("yaw+pi", math.pi)):
         out["orient_err"][label] = _mean_errors(result, p, g, codes, size, offset)[1]
     if result.ground_truth.lidar2global is not None and len(result.raw_preds):
-        out["frame"] = _frame_check(result, int(p.size))
+        out["frame"] = _frame_check(result)
     return out
 
 
-def _frame_check(result: EvalResult, matches_as_given: int) -> dict:
-    from ..geometry import rotation_to_quaternion
-    from ..geometry import quaternion_multiply
+#: The frame check re-matches the predictions of at most this many samples (evenly spread): a
+#: LiDAR-frame file is wrong in every sample, and the whole val split would cost ~0.3 s.
+FRAME_CHECK_SAMPLES = 500
 
-    raw, s = result.raw_preds, result.raw_pred_sample
+
+def _frame_check(result: EvalResult) -> dict:
+    from ..geometry import quaternion_multiply, rotation_to_quaternion
+
+    n_samples = len(result.ground_truth.sample_tokens)
+    chosen = np.zeros(n_samples, dtype=bool)
+    chosen[np.unique(np.linspace(0, n_samples - 1, min(n_samples, FRAME_CHECK_SAMPLES)).astype(np.int64))] = True
+    t = result.config.dist_ths.index(result.config.dist_th_tp)
+    matches_as_given = sum(int(chosen[result.pred_match_sample[m.pred_index[m.gt_index[t] >= 0]]].sum())
+                           for m in result.matches.values() if m.pred_index.size)
+    gt = result.gt.select(chosen[result.gt.sample])
+    rows = np.flatnonzero(chosen[result.raw_pred_sample])
+    raw, s = result.raw_preds.select(rows), result.raw_pred_sample[rows]
     l2g = result.ground_truth.lidar2global  # (S, 4, 4)
     T = l2g[s]
     translation = np.einsum("nij,nj->ni", T[:, :3, :3], raw.translation) + T[:, :3, 3]
     q_sample = rotation_to_quaternion(l2g[:, :3, :3])  # one per sample
     rotation = quaternion_multiply(q_sample[s], raw.rotation)
     velocity = np.einsum("nij,nj->ni", T[:, :2, :2], raw.velocity)
-    moved = raw.replace(translation=translation, rotation=rotation, velocity=velocity)
+    moved = raw.replace(translation=translation, rotation=rotation, velocity=velocity, token_sample=None)
     cfg = dataclasses.replace(result.config, dist_ths=(result.config.dist_th_tp,))
     keep, _ = filter_mask(moved, s, result.ground_truth, cfg)
-    _, matches = match_classes(moved.select(keep), s[keep], result.gt, len(result.ground_truth.sample_tokens), cfg)
+    _, matches = match_classes(moved.select(keep), s[keep], gt, n_samples, cfg)
     n = int(sum(int((m.gt_index[0] >= 0).sum()) for m in matches.values() if m.pred_index.size))
-    return {"matches": matches_as_given, "matches_lidar_to_global": n, "num_gt": len(result.gt)}
+    return {"matches": matches_as_given, "matches_lidar_to_global": n, "num_gt": len(gt),
+            "samples": int(chosen.sum())}
 
 
 def check_conventions(result: EvalResult) -> list[str]:
@@ -151,7 +166,8 @@ def check_conventions(result: EvalResult) -> list[str]:
             and f["matches_lidar_to_global"] >= 0.1 * f["num_gt"]:
         warnings.append(
             f"convention check: moving the predictions from the LiDAR frame to the global frame would raise the "
-            f"matches at {th} m from {f['matches']} to {f['matches_lidar_to_global']} (of {f['num_gt']} GT boxes): "
+            f"matches at {th} m from {f['matches']} to {f['matches_lidar_to_global']} (of {f['num_gt']} GT boxes in "
+            f"{f['samples']} samples checked): "
             "the results look like LiDAR-frame boxes; nuScenes expects global coordinates")
     for w in warnings:
         log.warning(w)

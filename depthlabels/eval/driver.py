@@ -25,7 +25,7 @@ from .filters import filter_mask
 from .matching import greedy_match, load_kernels, pair_errors, quaternion_yaw, sort_order
 from .metrics import MetricData, accumulate, summarize
 
-__all__ = ["evaluate", "EvalResult", "ClassMatches", "match_classes", "align_samples"]
+__all__ = ["evaluate", "evaluate_loaded", "EvalResult", "ClassMatches", "match_classes", "align_samples"]
 
 log = logging.getLogger(__name__)
 
@@ -283,6 +283,13 @@ def evaluate(results: str | Path | Mapping | EvalBoxes, ground_truth: GroundTrut
     else:
         raise ConfigError(f"results: expected a results file path, a results dict or EvalBoxes, got "
                           f"{type(results).__name__}")
+    return evaluate_loaded(preds, meta, ground_truth, config, source=source, subset=subset, split=split)
+
+
+def evaluate_loaded(preds: EvalBoxes, meta, ground_truth: GroundTruth, config: DetectionConfig, *,
+                    source: str = "results", subset: bool = False, split: str | None = None) -> EvalResult:
+    """:func:`evaluate` of predictions already loaded and checked (``load_results``, ``parse_results``
+    or ``check_boxes``); ``source`` names them in messages."""
     gt_all, pred_gt_sample = align_samples(preds, ground_truth, subset=subset, source=source, split=split)
     pred_match_sample = _match_samples(preds, gt_all, pred_gt_sample)
     n_samples = len(gt_all.sample_tokens)

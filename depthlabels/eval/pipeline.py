@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import multiprocessing
+import os
+import warnings as warnings_module
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-from ..errors import ConfigError
+from ..errors import ConfigError, DepthLabelsError
 from .config import load_config
-from .driver import EvalResult, evaluate
 from .report import format_summary, write_report
+
+if TYPE_CHECKING:
+    from .driver import EvalResult
 
 __all__ = ["run_evaluation", "RunOutput", "format_rays", "format_distance"]
 
@@ -66,6 +71,103 @@ def format_distance(distance: dict) -> str:
     return "\n".join(lines)
 
 
+def _evaluate_in_parallel(results, load_truth, cfg, *, subset: bool, strict: bool, split) -> EvalResult:
+    """Decode the results and read the ground truth in two forked processes while this one loads
+    the compiled kernels: the three longest steps before the evaluation proper (~1 s, ~1 s and
+    ~0.9 s at val size) overlap. Sequential where fork is unavailable, on one core, or when a
+    child cannot start or dies. Errors and warnings come in the order of the sequential run:
+    the ground truth's first."""
+    from .loaders import load_results
+
+    if not isinstance(results, (str, Path)) or not _can_fork():
+        from .driver import evaluate
+
+        gt = load_truth()
+        return evaluate(results, gt, cfg, subset=subset, split=split(gt), strict=strict)
+    wait_for_gt = _forked(load_truth)
+    wait_for_results = _forked(lambda: load_results(results, cfg, strict=strict))
+    from .driver import evaluate_loaded
+    from .matching import load_kernels
+
+    load_kernels()
+    try:
+        gt = wait_for_gt()
+    finally:
+        loaded = _Outcome.of(wait_for_results)
+    preds, meta = loaded.get()
+    return evaluate_loaded(preds, meta, gt, cfg, source=str(results), subset=subset, split=split(gt))
+
+
+class _Outcome:
+    """A value or the error that computing it raised (raised again by :meth:`get`)."""
+
+    def __init__(self, value=None, error: BaseException | None = None) -> None:
+        self.value, self.error = value, error
+
+    @classmethod
+    def of(cls, compute) -> "_Outcome":
+        try:
+            return cls(compute())
+        except DepthLabelsError as exc:
+            return cls(error=exc)
+
+    def get(self):
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
+def _can_fork() -> bool:
+    return "fork" in multiprocessing.get_all_start_methods() and (os.cpu_count() or 1) > 1
+
+
+def _child(conn, compute) -> None:
+    try:
+        with warnings_module.catch_warnings(record=True) as caught:
+            warnings_module.simplefilter("always")
+            value = compute()
+        conn.send(("ok", value, [(str(w.message), w.category) for w in caught]))
+    except DepthLabelsError as exc:
+        conn.send(("error", exc, []))
+    except BaseException as exc:  # noqa: BLE001 - the parent computes it again itself
+        conn.send(("crash", repr(exc), []))
+    finally:
+        conn.close()
+
+
+def _forked(compute):
+    """Start ``compute()`` in a forked child; return the function that waits for its value
+    (re-emitting the child's warnings, raising its DepthLabelsError)."""
+    ctx = multiprocessing.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+    try:
+        child = ctx.Process(target=_child, args=(send, compute), daemon=True)
+        child.start()
+    except OSError:  # no process to spare: compute it here, when asked
+        receive.close()
+        return compute
+    finally:
+        send.close()
+
+    def wait():
+        try:
+            status, value, caught = receive.recv()
+        except (EOFError, OSError):  # the child died (killed, out of memory)
+            status, value, caught = "crash", None, []
+        finally:
+            receive.close()
+            child.join()
+        if status == "error":
+            raise value
+        if status == "crash":
+            return compute()
+        for message, category in caught:
+            warnings_module.warn(message, category, stacklevel=3)
+        return value
+
+    return wait
+
+
 def run_evaluation(
     results: str | Path,
     out: str | Path,
@@ -100,16 +202,15 @@ def run_evaluation(
     if gt_json is not None:
         from .gt_json import read_gt_json
 
-        gt = read_gt_json(gt_json)
-        split_name = gt.source.get("split")
+        result = _evaluate_in_parallel(results, lambda: read_gt_json(gt_json), cfg, subset=subset, strict=strict,
+                                       split=lambda gt: gt.source.get("split"))
     else:
         from .groundtruth import load_gt
 
         if not version or not split:
             raise ConfigError("ground truth: a dataroot needs a version and a split")
-        gt = load_gt(dataroot, version, split, strict=strict)
-        split_name = split
-    result = evaluate(results, gt, cfg, subset=subset, split=split_name, strict=strict)
+        result = _evaluate_in_parallel(results, lambda: load_gt(dataroot, version, split, strict=strict), cfg,
+                                       subset=subset, strict=strict, split=lambda gt: split)
     files = list(write_report(result, out).values())
     texts = [format_summary(result.summary)]
     warnings: list[str] = []

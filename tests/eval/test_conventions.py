@@ -84,6 +84,23 @@ def test_lidar_frame_results():
     assert convention_scores(result)["frame"]["matches_lidar_to_global"] >= 0.8 * N
 
 
+def test_lidar_frame_check_on_spread_samples(monkeypatch):
+    """On a large split the frame check re-matches only some samples (evenly spread), and still sees it."""
+    from depthlabels.eval import conventions
+
+    rng, tokens, rows, gt = _setup()
+    preds = _preds(tokens, rows, rng)
+    inv = np.linalg.inv(gt.lidar2global[preds.sample])
+    local = np.einsum("nij,nj->ni", inv[:, :3, :3], preds.translation) + inv[:, :3, 3]
+    result = evaluate(preds.replace(translation=local), gt)
+    monkeypatch.setattr(conventions, "FRAME_CHECK_SAMPLES", 2)
+    frame = convention_scores(result)["frame"]
+    in_chosen = int(np.isin(result.gt.sample, [0, 3]).sum())  # samples 0 and 3 of 4
+    assert frame["samples"] == 2 and frame["num_gt"] == in_chosen < len(result.gt)
+    assert 0.8 * in_chosen <= frame["matches_lidar_to_global"] <= in_chosen
+    assert any("LiDAR frame" in w for w in check_conventions(result))
+
+
 def test_check_never_changes_the_metrics():
     rng, tokens, rows, gt = _setup()
     result = evaluate(_preds(tokens, rows, rng, swap=True), gt)
