@@ -5,16 +5,18 @@ The format is the devkit's submission format::
     {"meta": {...}, "results": {sample_token: [box, ...], ...}}
 
 with each box ``{"sample_token", "translation" (3), "size" (3, w l h > 0), "rotation" (4,
-w x y z, unit), "velocity" (2; NaN or null allowed), "detection_name", "detection_score" in
-[0, 1], "attribute_name"}`` (``num_pts``, if present, is honoured as the devkit does: a box with
-0 points is filtered out). Every violation raises :class:`~depthlabels.errors.ResultsError`
-naming the file, the sample token, the box index and the field.
+w x y z), "velocity" (2; NaN allowed), "detection_name", "detection_score" (best in [0, 1]),
+"attribute_name"}`` (``num_pts``, if present, is honoured as the devkit does: a box with 0
+points is filtered out). What the devkit refuses raises :class:`~depthlabels.errors.ResultsError`
+naming the file, the sample token, the box index and the field; what it evaluates but looks
+wrong (a quaternion off unit norm, a score above 1, ...) is evaluated as it does and reported
+once per kind (:mod:`.oddities`; an error with ``strict``). docs/eval.md has the table.
 
 Parsing takes a fast path (msgspec, typed, 64 samples per call, so that memory stays near the
-file size and no per-box object outlives its chunk) and falls back, for the samples that fail
-it, to a plain validator over the stdlib's parse; a file msgspec cannot parse at all (NaN
-literals, which Python's ``json`` writes) takes the plain path throughout. The plain validator
-writes every error message, so both paths accept and reject the same files.
+file size and no per-box object outlives its chunk) for the samples with nothing to say, and
+falls back, for the others, to a plain validator over the stdlib's parse; a file msgspec cannot
+parse at all (NaN literals, which Python's ``json`` writes) takes the plain path throughout. The
+plain validator writes every message, so both paths accept and reject the same files.
 
 The file is memory-mapped, not read into a copy (a 150 MB submission: ~0.1 s less); msgspec's
 ``Raw`` slices reference the map, which is released when the last of them goes, and an error
