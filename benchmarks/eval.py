@@ -84,6 +84,37 @@ def _run(cmd: list[str]) -> tuple[dict, float, float]:
         return json.loads(out.read()), wall, usage.ru_maxrss / 1024.0
 
 
+def _summed_pss_peak(cmd: list[str]) -> float | None:
+    """Run ``cmd`` once more, sampling every 20 ms the summed PSS (MiB) of it and its children (the
+    CLI forks two readers: their peak RSS alone hides what they hold together); None off Linux."""
+    if not Path("/proc/self/smaps_rollup").exists():
+        return None
+
+    def tree(pid: int) -> list[int]:
+        try:
+            children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+        except OSError:
+            return [pid]
+        return [pid] + [q for c in children for q in tree(int(c))]
+
+    def pss(pid: int) -> float:
+        try:
+            for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    return int(line.split()[1]) / 1024.0
+        except OSError:
+            pass
+        return 0.0
+
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=str(REPO), env=env)
+    peak = 0.0
+    while proc.poll() is None:
+        peak = max(peak, sum(pss(p) for p in tree(proc.pid)))
+        time.sleep(0.02)
+    return peak
+
+
 def _make_dataset(work: Path, scenes: int, samples: int, per_sample: int, seed: int) -> tuple[Path, Path, int]:
     import numpy as np
 
@@ -181,6 +212,8 @@ def main() -> None:
                                             str(work / "ours_gt"), str(gt_json)], args.repeats)
     ours_c, ours_c_wall, ours_c_rss = best([py, "-c", OURS, "cli", str(root), version, split, str(results),
                                             str(work / "ours_cli"), ""], args.repeats)
+    cli_pss = _summed_pss_peak([py, "-c", OURS, "cli", str(root), version, split, str(results),
+                                str(work / "ours_cli_pss"), ""])
     print(f"fastest of {args.repeats} runs each (ours), {args.devkit_repeats} (devkit); wall time of the process")
     print(f"ours (CLI):     total {ours_c_wall:7.2f} s (`depthlabels eval --dataroot`, default options: the "
           f"convention check, GT and results read in parallel), peak {ours_c_rss:7.0f} MiB (the largest process)")
@@ -207,6 +240,8 @@ def main() -> None:
     print(f"  end to end, from a GT JSON  : {dk_wall / ours_g_wall:7.1f}x")
     print(f"  evaluate step               : {dk['evaluate_s'] / ours_t['evaluate_s']:7.1f}x   (goal >= 100x)")
     print(f"  peak memory, tables         : {ours_t_rss / dk_rss:7.2f} of the devkit's   (goal <= 0.33)")
+    print(f"  peak memory, the CLI        : {ours_c_rss / dk_rss:7.2f} (its largest process); "
+          + (f"{cli_pss / dk_rss:.2f} (the summed PSS of its processes, {cli_pss:.0f} MiB)" if cli_pss else ""))
     print(f"  peak memory, GT JSON        : {ours_g_rss / dk_rss:7.2f} of the devkit's")
 
 
