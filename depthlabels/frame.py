@@ -19,6 +19,7 @@ Everything that follows a camera through these steps uses the same value: :attr:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Mapping, Sequence
 
@@ -31,6 +32,9 @@ __all__ = ["CameraFrame", "store_camera_frame"]
 
 
 def _size(name: str, value: Sequence[int]) -> tuple[int, int]:
+    if type(value) is tuple and len(value) == 2 and type(value[0]) is int and type(value[1]) is int \
+            and value[0] > 0 and value[1] > 0:
+        return value  # the common case, fast: frames are made per sample in training loops
     return parse_image_size(value, f"CameraFrame {name}")
 
 
@@ -139,7 +143,7 @@ class CameraFrame:
                                    crop=(self.crop[0] * scale, self.crop[1] * scale))
 
     # -- what follows the camera -----------------------------------------------------------------
-    @property
+    @functools.cached_property
     def matrix(self) -> np.ndarray:
         """(3, 3) float64: source pixels → output pixels, ``[u', v', 1]ᵀ = A [u, v, 1]ᵀ``.
 
