@@ -1,0 +1,167 @@
+"""training: online targets of the augmented frame are exact; the mmdet3d-style transform agrees and registers itself."""
+
+from __future__ import annotations
+
+import sys
+import types
+
+import numpy as np
+import pytest
+
+import depthlabels as dl
+from depthlabels.augment import BEVAugConfig, BEVTransform, ImageAugConfig
+from depthlabels.frame import CameraFrame
+from depthlabels.geometry import apply_image_aug, aug_crop, aug_hflip, aug_resize, aug_rotate, compose_aug
+from depthlabels.raster import points_in_boxes
+from depthlabels.training import DatasetSource, DepthTargetsTransform, OnlineTargets
+
+KINDS = ("objects", "lidar", "object-lidar")
+#: BEVDet's image policy with PETR-like sizes and wider rotations, every camera its own draw
+POLICY = ImageAugConfig(final_dim=(320, 800), resize_lim=(0.45, 0.65), bot_pct_lim=(0.0, 0.1),
+                        rot_lim=(-10.0, 10.0), rand_flip=True, per_camera=True)
+
+
+@pytest.fixture(scope="module")
+def real(mmdet3d_demo_dir):
+    pkl = next(mmdet3d_demo_dir.glob("*.pkl"))
+    source = DatasetSource.from_info(pkl, data_root=mmdet3d_demo_dir)
+    return source, source.points(0)
+
+
+def _by_hand(frame: CameraFrame) -> np.ndarray:
+    """The frame's pixel map from its parameters, step by step (not through CameraFrame.matrix)."""
+    h, w = frame.size
+    steps = [aug_resize(frame.resize), aug_crop(*frame.crop)]
+    if frame.flip:
+        steps.append(aug_hflip(w))
+    if frame.rotate_deg:
+        steps.append(aug_rotate(frame.rotate_deg, (w / 2, h / 2)))
+    return compose_aug(*steps)
+
+
+def test_online_targets_equal_object_depth_targets_of_the_augmented_frame(real):
+    source, points = real
+    config = dl.DepthConfig(stride=16)
+    online = OnlineTargets(config, POLICY, BEVAugConfig.preset("bevdet"), targets=KINDS, seed=3)
+    sample = source[0]
+    for index in range(4):  # the stream of (seed, epoch, index): flips and rotations among the draws
+        got = online(sample, index, epoch=1, points=points)
+        aug = got.augmentation
+        bev = aug.bev.matrix
+        inverse = np.eye(4)
+        inverse[:3, :3] = np.linalg.inv(bev)
+        cams = np.stack([apply_image_aug(c.lidar2img, _by_hand(f)) for c, f in zip(sample.cameras, aug.frames)])
+        cams = cams @ inverse
+        moved = points.astype(np.float64).copy()
+        moved[:, :3] = moved[:, :3] @ bev.T
+        expect = dl.object_depth_targets(aug.bev.apply_boxes(sample.gt.boxes), cams, (320, 800), config,
+                                         labels=sample.gt.detection_name, num_points=sample.gt.num_points,
+                                         visibility=sample.gt.visibility, points=moved, targets=KINDS)
+        np.testing.assert_allclose(got.lidar2img, cams, atol=1e-9)
+        for name in ("depth", "bins", "owner", "valid", "lidar_depth", "object_lidar_depth"):
+            np.testing.assert_array_equal(getattr(got.targets, name), getattr(expect, name), err_msg=name)
+        assert got.targets.fg.any()
+
+
+def test_lidar_points_in_boxes_land_in_their_augmented_2d_boxes(real):
+    """On the real sample, through flips, rotations and BEV augmentation: a LiDAR point inside a GT box
+    projects (with the augmented lidar2img, in the augmented LiDAR frame) into that box's 2D box."""
+    source, points = real
+    config = dl.DepthConfig(stride=16, depth_filter=False)
+    online = OnlineTargets(config, POLICY, BEVAugConfig.preset("bevdet"), seed=0)
+    sample = source[0]
+    flips = rotations = checked = 0
+    for index in range(12):
+        got = online(sample, index)
+        moved = got.augmentation.bev.apply_points(points)
+        inside = points_in_boxes(moved, got.boxes)  # (P,) owner box or -1
+        u, v, d = dl.project(got.lidar2img, moved)
+        h, w = got.image_size
+        for m, frame in enumerate(got.augmentation.frames):
+            flips += frame.flip
+            rotations += abs(frame.rotate_deg) > 1.0
+            seen = (d[m] > 0.1) & (u[m] >= 0) & (u[m] < w) & (v[m] >= 0) & (v[m] < h)
+            for n in np.unique(inside[(inside >= 0) & seen]):
+                hit = seen & (inside == n)
+                assert got.targets.valid[m, n], (index, m, n)
+                u1, v1, u2, v2 = got.targets.boxes2d[m, n]
+                assert np.all((u[m][hit] >= u1 - 1e-6) & (u[m][hit] <= u2 + 1e-6)), (index, m, n, frame)
+                assert np.all((v[m][hit] >= v1 - 1e-6) & (v[m][hit] <= v2 + 1e-6)), (index, m, n, frame)
+                checked += int(hit.sum())
+    assert flips > 10 and rotations > 20 and checked > 5000
+
+
+def test_augmentation_is_reproducible_per_sample_and_epoch(real):
+    source, _ = real
+    online = OnlineTargets(dl.DepthConfig(stride=16), ImageAugConfig.preset("petr"), BEVAugConfig.preset("bevdet"))
+    sample = source[0]
+    a, b = online(sample, 5, epoch=2), online(sample, 5, epoch=2)
+    assert a.augmentation == b.augmentation
+    np.testing.assert_array_equal(a.targets.bins, b.targets.bins)
+    assert online.augmentation(sample, 5, epoch=3) != a.augmentation
+    assert len(set(a.augmentation.frames)) == 1  # PETR: one draw for the six cameras
+
+
+def test_test_mode_and_no_policy(real):
+    source, _ = real
+    sample = source[0]
+    test = OnlineTargets(dl.DepthConfig(stride=16), ImageAugConfig.preset("petr"), BEVAugConfig.preset("bevdet"),
+                         train=False).augmentation(sample, 0)
+    assert test.bev == BEVTransform() and all(f == CameraFrame.fit((900, 1600), (320, 800)) for f in test.frames)
+    fixed = OnlineTargets(dl.DepthConfig(stride=16), image_size=(256, 704))(sample, 0)
+    expect = dl.object_depth_targets(sample.gt.boxes, apply_image_aug(sample.lidar2img,
+                                     CameraFrame.fit((900, 1600), (256, 704)).matrix), (256, 704),
+                                     dl.DepthConfig(stride=16), labels=sample.gt.detection_name,
+                                     num_points=sample.gt.num_points, visibility=sample.gt.visibility)
+    np.testing.assert_array_equal(fixed.targets.bins, expect.bins)
+    with pytest.raises(dl.ConfigError, match="points"):
+        OnlineTargets(targets=KINDS)(sample, 0)
+    with pytest.raises(dl.ConfigError, match="final_dim"):
+        OnlineTargets(image_aug=ImageAugConfig.preset("petr"), image_size=(256, 704))
+
+
+def test_transform_on_a_results_dict_matches_online_targets(real):
+    """A results dict as an mmdet3d pipeline holds it after ResizeCropFlipImage (and a BEV step)."""
+    source, points = real
+    config = dl.DepthConfig(stride=16)
+    online = OnlineTargets(config, POLICY, BEVAugConfig.preset("bevdet"), targets=KINDS, seed=1)
+    sample = source[0]
+    got = online(sample, 0, points=points)
+    classes = sorted(set(sample.gt.detection_name))
+    results = {"gt_bboxes_3d": got.boxes, "lidar2img": list(got.lidar2img), "img_shape": [(320, 800, 3)] * 6,
+               "gt_labels_3d": np.array([classes.index(n) for n in sample.gt.detection_name]),
+               "class_names": classes, "points": got.points}
+    out = DepthTargetsTransform(config.to_dict(), targets=KINDS)(results)
+    assert out is results
+    np.testing.assert_array_equal(out["gt_depth"], got.targets.depth)
+    np.testing.assert_array_equal(out["gt_depth_bins"], got.targets.bins)
+    np.testing.assert_array_equal(out["gt_depth_fg"], got.targets.fg)
+    np.testing.assert_array_equal(out["gt_lidar_depth"], got.targets.lidar_depth)
+    np.testing.assert_array_equal(out["gt_object_lidar_depth"], got.targets.object_lidar_depth)
+    crossdtr = DepthTargetsTransform({"preset": "crossdtr"})
+    assert crossdtr.config == dl.DepthConfig.preset("crossdtr")
+    with pytest.raises(dl.ConfigError, match="points"):
+        DepthTargetsTransform(targets=("lidar",))({k: v for k, v in results.items() if k != "points"})
+
+
+def test_transform_registers_with_an_importable_registry(monkeypatch):
+    """With an mmengine-like registry importable, the module's import-time hook registers the transform;
+    with none importable it does nothing (mmdet3d is never required)."""
+    from depthlabels import training
+
+    registered = {}
+
+    class Registry:
+        def register_module(self, module=None, force=False):
+            registered[module.__name__] = module
+
+    for name in ("mmdet3d.registry", "mmengine.registry", "mmdet.datasets.builder"):
+        monkeypatch.setitem(sys.modules, name, None)  # import of these now fails
+    training._register_with_mmdet3d()
+    assert registered == {}
+    fake = types.ModuleType("mmengine.registry")
+    fake.TRANSFORMS = Registry()
+    monkeypatch.setitem(sys.modules, "mmengine", types.ModuleType("mmengine"))
+    monkeypatch.setitem(sys.modules, "mmengine.registry", fake)
+    training._register_with_mmdet3d()
+    assert registered == {"DepthTargetsTransform": DepthTargetsTransform}
