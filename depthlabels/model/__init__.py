@@ -15,6 +15,7 @@ Contents (docs/model.md gives the shapes, the anchors' code each follows and whe
 * :func:`position_embedding_3d`, :class:`PositionEncoder3D` — PETR's frustum position embedding.
 * :class:`TinyCrossDTR` — a small demonstration detector wiring them together.
 * :class:`DepthTargetsDataset` — a torch ``Dataset`` of camera images and cached targets.
+* :class:`OnlineTargetsDataset` — randomly augmented images with targets made online.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ except ImportError as exc:  # torch absent (or blocked): name the extra that pro
     raise MissingExtraError("model", "torch", "depthlabels.model") from exc
 
 from .crossdtr import BOX_CODE, TinyBackbone, TinyCrossDTR, decode_box_preds
-from .dataset import DepthTargetsDataset, collate_targets
+from .dataset import DepthTargetsDataset, OnlineTargetsDataset, collate_targets
 from .ddn_loss import DDNLoss, DDNLossTerms, softmax_focal_loss
 from .decoder import MultiAttentionDecoderLayer
 from .depth_predictor import DepthPrediction, DepthPredictor, depth_bin_values
@@ -50,5 +51,6 @@ __all__ = [
     "BOX_CODE",
     "decode_box_preds",
     "DepthTargetsDataset",
+    "OnlineTargetsDataset",
     "collate_targets",
 ]

@@ -21,7 +21,7 @@ from ..errors import ConfigError, DatasetError, StoreError
 from ..frame import CameraFrame, store_camera_frame
 from ._checks import pair
 
-__all__ = ["DepthTargetsDataset", "collate_targets", "read_image"]
+__all__ = ["DepthTargetsDataset", "OnlineTargetsDataset", "collate_targets", "read_image"]
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -139,8 +139,102 @@ class DepthTargetsDataset(torch.utils.data.Dataset):
                 for k, v in item.items()}
 
 
+class OnlineTargetsDataset(torch.utils.data.Dataset):
+    """Samples of a source, randomly augmented, with targets made online for the augmented frame.
+
+    Each item is :class:`~depthlabels.training.OnlineTargets` applied to ``source[i]`` (its
+    augmentation drawn from (seed, epoch, i): the same in every worker process), with the camera
+    images warped by the same frames (flips and rotations included).
+
+    Parameters
+    ----------
+    source : depthlabels.training.DatasetSource
+        The samples (tables or an info pkl, through the data readers).
+    targets : depthlabels.training.OnlineTargets
+        Policies, target config and kinds (LiDAR kinds read each sample's LiDAR file).
+    images : bool
+        Read and warp the camera images (False: targets and matrices only, e.g. to train a
+        depth head on cached features, or to time the targets).
+    transform : callable, optional
+        Called on each item dict (numpy arrays) before conversion to tensors.
+    mean, std : 3 floats
+        Per-channel RGB normalization of images scaled to [0, 1].
+
+    Items
+    -----
+    dict with ``token`` (str); ``lidar2img`` float32 (N, 4, 4) of the augmented images and LiDAR
+    frame; ``bins`` int64 (N, Ho, Wo); ``fg`` bool; ``depth`` float32 metres; ``lidar_depth`` /
+    ``object_lidar_depth`` float32 for those kinds; ``bev`` float32 (3, 3), the BEV transform
+    (original → augmented LiDAR frame); with ``images``, ``images`` float32 (N, 3, H, W).
+
+    Call :meth:`set_epoch` before each epoch for new draws (DataLoader workers copy the dataset
+    when an epoch starts, unless ``persistent_workers=True``).
+    """
+
+    def __init__(
+        self,
+        source: Any,
+        targets: Any,
+        *,
+        images: bool = True,
+        transform: Callable[[dict], dict] | None = None,
+        mean: Sequence[float] = (0.0, 0.0, 0.0),
+        std: Sequence[float] = (1.0, 1.0, 1.0),
+    ) -> None:
+        from ..training import OnlineTargets
+
+        if not isinstance(targets, OnlineTargets):
+            raise ConfigError(f"OnlineTargetsDataset: targets must be an OnlineTargets, got {type(targets).__name__}")
+        self.source = source
+        self.targets = targets
+        self.images = bool(images)
+        self.transform = transform
+        self.mean = np.asarray(mean, dtype=np.float32).reshape(3, 1, 1)
+        self.std = np.asarray(std, dtype=np.float32).reshape(3, 1, 1)
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw the augmentations of ``epoch`` from now on."""
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        sample = self.source[index]
+        points = self.source.points(index) if self.targets.needs_points else None
+        got = self.targets(sample, index, self.epoch, points)
+        t = got.targets
+        item: dict[str, Any] = {
+            "token": got.token,
+            "lidar2img": got.lidar2img.astype(np.float32),
+            "bins": t.bins.astype(np.int64),
+            "fg": t.fg,
+            "depth": t.depth,
+            "bev": got.augmentation.bev.matrix.astype(np.float32),
+        }
+        for name in ("lidar_depth", "object_lidar_depth"):
+            if getattr(t, name) is not None:
+                item[name] = getattr(t, name)
+        if self.images:
+            pixels = []
+            for cam, frame in zip(sample.cameras, got.augmentation.frames):
+                image = read_image(cam.filename)
+                if image.shape[:2] != cam.image_size:
+                    raise DatasetError(f"{cam.filename}: image is {image.shape[1]}x{image.shape[0]} pixels, "
+                                       f"sample {sample.token!r} says {cam.width}x{cam.height}")
+                pixels.append(frame.warp(image))
+            stacked = np.stack(pixels).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
+            item["images"] = (stacked - self.mean) / self.std
+        if self.transform is not None:
+            item = self.transform(item)
+        return {k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
+                for k, v in item.items()}
+
+
 def collate_targets(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Stack items of :class:`DepthTargetsDataset` into a batch (tensors gain a leading B axis)."""
+    """Stack items of :class:`DepthTargetsDataset` / :class:`OnlineTargetsDataset` into a batch (tensors gain a
+    leading B axis; other values become lists)."""
     if not items:
         raise ConfigError("collate_targets: no items to collate")
     out: dict[str, Any] = {}
