@@ -11,15 +11,18 @@
   :class:`BEVTransform` moves boxes and points, and ``lidar2img`` follows with the inverse, so
   every LiDAR point keeps its pixel and the image-space targets do not change.
 
-Randomness is explicit: every draw takes a ``numpy.random.Generator`` (or ``RandomState``), and
-:func:`sample_rng` gives each (seed, epoch, sample) its own stream, so an augmentation is the same
-whichever worker process draws it.
+Randomness is explicit: every draw takes a random stream (anything with ``uniform(a, b)`` and
+``choice(seq)``: ``random.Random``, numpy's ``Generator`` or ``RandomState``), and :func:`sample_rng`
+gives each (seed, epoch, sample) its own, so an augmentation is the same whichever worker process
+draws it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import random
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -30,9 +33,19 @@ from .frame import CameraFrame
 __all__ = ["ImageAugConfig", "IMAGE_AUG_PRESETS", "BEVAugConfig", "BEVTransform", "BEV_AUG_PRESETS", "sample_rng"]
 
 
-def sample_rng(seed: int, index: int, epoch: int = 0) -> np.random.Generator:
-    """The random stream of one sample in one epoch: ``default_rng(SeedSequence([seed, epoch, index]))``."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), int(epoch), int(index)]))
+def sample_rng(seed: int, index: int, epoch: int = 0) -> random.Random:
+    """The random stream of one sample in one epoch: a ``random.Random`` keyed on (seed, epoch, index).
+
+    Python's Mersenne Twister seeded with the 128-bit key ``seed·2⁶⁴ + epoch·2³² + index`` (every key
+    its own stream); ~10x cheaper to make and draw from than a numpy Generator, which matters at
+    thousands of samples a second. Its ``uniform(a, b)`` and ``choice`` are what the policies call,
+    so a numpy ``Generator`` or ``RandomState`` works as well.
+    """
+    seed, index, epoch = int(seed), int(index), int(epoch)
+    if not (0 <= seed < 2**64 and 0 <= epoch < 2**32 and 0 <= index < 2**32):
+        raise ConfigError(f"sample_rng: expected 0 <= seed < 2**64 and 0 <= epoch, index < 2**32, "
+                          f"got seed={seed}, epoch={epoch}, index={index}")
+    return random.Random((seed << 64) | (epoch << 32) | index)
 
 
 def _range(name: str, value: Sequence[float], where: str) -> tuple[float, float]:
@@ -139,7 +152,7 @@ class ImageAugConfig:
         fh, fw = self.final_dim
         if train:
             if rng is None:
-                raise ConfigError("ImageAugConfig.sample: train mode draws from rng; pass a numpy Generator "
+                raise ConfigError("ImageAugConfig.sample: train mode draws from rng; pass one "
                                   "(depthlabels.augment.sample_rng)")
             resize = float(rng.uniform(*self.resize_lim))
             if self.resize_mode == "offset":
@@ -210,7 +223,7 @@ class BEVTransform:
     flip_dx: bool = False
     flip_dy: bool = False
 
-    @property
+    @functools.cached_property
     def matrix(self) -> np.ndarray:
         """(3, 3) float64 ``F @ S @ R``: original LiDAR frame → augmented LiDAR frame."""
         a = math.radians(self.rotate_deg)
@@ -253,7 +266,7 @@ class BEVTransform:
         if t.shape[-2:] != (4, 4):
             raise ConfigError(f"lidar2img: expected shape (..., 4, 4), got {t.shape}")
         inverse = np.eye(4)
-        inverse[:3, :3] = np.linalg.inv(self.matrix)
+        inverse[:3, :3] = self.matrix.T / float(self.scale) ** 2  # (F k R)⁻¹ = (F k R)ᵀ / k²: F, R orthogonal
         return t @ inverse
 
 
@@ -303,11 +316,11 @@ class BEVAugConfig:
         if not train:
             return BEVTransform()
         if rng is None:
-            raise ConfigError("BEVAugConfig.sample: train mode draws from rng; pass a numpy Generator")
+            raise ConfigError("BEVAugConfig.sample: train mode draws from rng; pass one (depthlabels.augment.sample_rng)")
         rotate = float(rng.uniform(*self.rot_lim))
         scale = float(rng.uniform(*self.scale_lim))
-        flip_dx = bool(rng.uniform() < self.flip_dx_ratio)
-        flip_dy = bool(rng.uniform() < self.flip_dy_ratio)
+        flip_dx = bool(rng.uniform(0.0, 1.0) < self.flip_dx_ratio)
+        flip_dy = bool(rng.uniform(0.0, 1.0) < self.flip_dy_ratio)
         return BEVTransform(rotate, scale, flip_dx, flip_dy)
 
 

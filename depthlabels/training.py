@@ -40,6 +40,8 @@ __all__ = ["DatasetSource", "Augmentation", "AugmentedSample", "OnlineTargets", 
 
 log = logging.getLogger(__name__)
 
+_IDENTITY = BEVTransform()
+
 
 # -- the source ---------------------------------------------------------------------------------------
 class DatasetSource:
@@ -117,8 +119,10 @@ class Augmentation:
                               f"frames, got {cams.shape}")
         from .geometry import apply_image_aug
 
-        out = apply_image_aug(cams, np.stack([f.matrix for f in self.frames]))
-        return self.bev.apply_lidar2img(out)
+        first = self.frames[0].matrix if self.frames else np.eye(3)
+        same = all(f is self.frames[0] for f in self.frames)  # PETR: one frame for every camera
+        out = apply_image_aug(cams, first if same else np.stack([f.matrix for f in self.frames]))
+        return out if self.bev == _IDENTITY else self.bev.apply_lidar2img(out)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -241,12 +245,13 @@ class OnlineTargets:
         size = sizes.pop() if sizes else (1, 1)
         lidar2img = aug.lidar2img(sample.lidar2img)
         gt = sample.gt
-        boxes = aug.bev.apply_boxes(gt.boxes)
+        identity = aug.bev == _IDENTITY
+        boxes = gt.boxes if identity else aug.bev.apply_boxes(gt.boxes)
         moved = None
         if self.needs_points:
             if points is None:
                 raise ConfigError(f"OnlineTargets: targets {self.targets} need the sample's LiDAR points (points=)")
-            moved = aug.bev.apply_points(points)
+            moved = np.asarray(points, dtype=np.float64) if identity else aug.bev.apply_points(points)
         num_points = gt.num_points if np.all(gt.num_lidar_pts >= 0) and np.all(gt.num_radar_pts >= 0) else None
         targets = object_depth_targets(boxes, lidar2img, size, self.config, labels=gt.detection_name,
                                        num_points=num_points, visibility=gt.visibility, points=moved,
