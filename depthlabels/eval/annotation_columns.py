@@ -17,6 +17,7 @@ import numpy as np
 
 from ..data._tables import record_error
 from ..data.categories import ATTRIBUTE_NAMES, CATEGORY_TO_DETECTION, DETECTION_CLASSES
+from ..data.gt_rules import box_velocities
 from .config import BIKE_RACK_CATEGORY
 
 __all__ = ["Annotation", "AnnotationColumns", "velocities", "OTHER", "RACK"]
@@ -50,19 +51,7 @@ def velocities(prev: np.ndarray, nxt: np.ndarray, stamp: np.ndarray, translation
     ndarray of shape (N, 2), float64
         ``(vx, vy)`` in m/s, global frame; NaN where unknown.
     """
-    n = prev.size
-    seconds = 1e-6 * stamp  # as the devkit: 1e-6 * int timestamp, in float64
-    has_prev, has_next = prev >= 0, nxt >= 0
-    self_idx = np.arange(n)
-    first = np.where(has_prev, prev, self_idx)
-    last = np.where(has_next, nxt, self_idx)
-    time_diff = seconds[last] - seconds[first]
-    limit = np.where(has_prev & has_next, max_time_diff * 2, max_time_diff)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        vel = (translation[last, :2] - translation[first, :2]) / time_diff[:, None]
-    bad = ~(has_prev | has_next) | (time_diff > limit) | np.isnan(time_diff)
-    vel[bad] = np.nan
-    return vel
+    return box_velocities(prev, nxt, stamp, translation, max_time_diff)[:, :2]  # the readers' one definition
 
 
 class Annotation(msgspec.Struct, gc=False):
