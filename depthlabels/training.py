@@ -3,7 +3,8 @@
 The cache (``depthlabels precompute``) holds targets for one fixed camera frame; training with
 PETR's / BEVDet's random resize, crop, flip and rotation (and BEV rotation, scale and flip) needs
 targets of the frame each sample was actually augmented to. They are cheap to make per sample
-(object targets at stride 16 for 6 cameras take ~0.1 ms), so this module makes them online:
+(object targets at stride 16 for 6 cameras take ~0.05 ms, ~0.3 ms with the draws), so this module
+makes them online:
 
 * a source: :class:`DatasetSource` — a dataset's samples through the data readers (nuScenes tables
   or an mmdet3d / BEVDet / PETR info pkl), held in memory as
