@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import weakref
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -155,6 +156,25 @@ class AugmentedSample:
     points: np.ndarray | None = None
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class _SampleArrays:
+    """What the targets read of a sample, gathered once (the sample's arrays do not change)."""
+
+    lidar2img: np.ndarray  # (M, 4, 4) source frame
+    image_sizes: tuple[tuple[int, int], ...]
+    boxes: np.ndarray  # (N, 7)
+    names: np.ndarray  # (N,) detection names
+    num_points: np.ndarray | None  # (N,), None when unknown
+    visibility: np.ndarray  # (N,)
+
+    @classmethod
+    def of(cls, sample: Any) -> _SampleArrays:
+        gt = sample.gt
+        known = bool(np.all(gt.num_lidar_pts >= 0) and np.all(gt.num_radar_pts >= 0))
+        return cls(sample.lidar2img, tuple(c.image_size for c in sample.cameras), gt.boxes, gt.detection_name,
+                   gt.num_points if known else None, gt.visibility)
+
+
 class OnlineTargets:
     """Draw a sample's augmentation and make its targets for the augmented frame.
 
@@ -207,6 +227,25 @@ class OnlineTargets:
         self.targets = parse_targets(targets)
         self.seed = int(seed)
         self.train = bool(train)
+        self._arrays: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    def __getstate__(self) -> dict[str, Any]:  # to worker processes: without the per-sample cache
+        state = dict(self.__dict__)
+        state["_arrays"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._arrays = weakref.WeakKeyDictionary()
+
+    def _sample_arrays(self, sample: Any) -> _SampleArrays:
+        try:
+            return self._arrays[sample]
+        except KeyError:
+            arrays = self._arrays[sample] = _SampleArrays.of(sample)
+            return arrays
+        except TypeError:  # a sample that cannot be weakly referenced: gather every time
+            return _SampleArrays.of(sample)
 
     @property
     def needs_points(self) -> bool:
@@ -215,7 +254,7 @@ class OnlineTargets:
 
     def augmentation(self, sample: Any, index: int, epoch: int = 0) -> Augmentation:
         """The augmentation of sample ``index`` in ``epoch``: the same on every call and in every process."""
-        sizes = [c.image_size for c in sample.cameras]
+        sizes = self._sample_arrays(sample).image_sizes
         rng = sample_rng(self.seed, index, epoch) if self.train else None
         if self.image_aug is not None:
             frames = self.image_aug.sample_cameras(sizes, rng, train=self.train)
@@ -244,18 +283,17 @@ class OnlineTargets:
             raise DatasetError(f"sample {sample.token!r}: cameras of different sizes {sorted(sizes)} after the "
                                "augmentation; give an image policy or image_size to bring them to one")
         size = sizes.pop() if sizes else (1, 1)
-        lidar2img = aug.lidar2img(sample.lidar2img)
-        gt = sample.gt
+        arrays = self._sample_arrays(sample)
+        lidar2img = aug.lidar2img(arrays.lidar2img)
         identity = aug.bev == _IDENTITY
-        boxes = gt.boxes if identity else aug.bev.apply_boxes(gt.boxes)
+        boxes = arrays.boxes if identity else aug.bev.apply_boxes(arrays.boxes)
         moved = None
         if self.needs_points:
             if points is None:
                 raise ConfigError(f"OnlineTargets: targets {self.targets} need the sample's LiDAR points (points=)")
             moved = np.asarray(points, dtype=np.float64) if identity else aug.bev.apply_points(points)
-        num_points = gt.num_points if np.all(gt.num_lidar_pts >= 0) and np.all(gt.num_radar_pts >= 0) else None
-        targets = object_depth_targets(boxes, lidar2img, size, self.config, labels=gt.detection_name,
-                                       num_points=num_points, visibility=gt.visibility, points=moved,
+        targets = object_depth_targets(boxes, lidar2img, size, self.config, labels=arrays.names,
+                                       num_points=arrays.num_points, visibility=arrays.visibility, points=moved,
                                        targets=self.targets)
         return AugmentedSample(sample.token, aug, lidar2img, boxes, size, targets, moved)
 
