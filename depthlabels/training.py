@@ -317,16 +317,19 @@ class DepthTargetsTransform:
         A DepthConfig, its ``to_dict()``, or ``{"preset": "crossdtr"}`` (an mmdet3d config holds dicts).
     targets : iterable of str
         Target kinds.
+    box_convention : {"depthlabels", "mmdet3d", "mmdet3d-v0"}, optional
+        How a plain ``gt_bboxes_3d`` tensor is laid out (docs/conventions.md); not needed for an
+        mmdet3d box object, which is read through its own attributes.
 
     Examples
     --------
     In an mmdet3d config, after ``ResizeCropFlipImage``::
 
-        dict(type="DepthTargetsTransform", config=dict(preset="crossdtr")),
+        dict(type="DepthTargetsTransform", config=dict(preset="crossdtr")),  # box objects need no box_convention
     """
 
     def __init__(self, config: DepthConfig | Mapping[str, Any] | None = None,
-                 targets: Iterable[str] | str = ("objects",)) -> None:
+                 targets: Iterable[str] | str = ("objects",), box_convention: str | None = None) -> None:
         if config is None:
             config = DepthConfig()
         elif isinstance(config, Mapping):
@@ -335,8 +338,14 @@ class DepthTargetsTransform:
             config = DepthConfig.preset(preset, **config) if preset else DepthConfig.from_dict(config)
         if not isinstance(config, DepthConfig):
             raise ConfigError(f"DepthTargetsTransform: config must be a DepthConfig or a dict, got {config!r}")
+        from .boxes import BOX_CONVENTIONS
+
+        if box_convention is not None and box_convention not in BOX_CONVENTIONS:
+            raise ConfigError(f"DepthTargetsTransform: box_convention must be one of {BOX_CONVENTIONS}, "
+                              f"got {box_convention!r}")
         self.config = config
         self.targets = parse_targets(targets)
+        self.box_convention = box_convention
 
     def __call__(self, results: dict) -> dict:
         points = None
@@ -346,7 +355,8 @@ class DepthTargetsTransform:
             points = results["points"]
             points = getattr(points, "tensor", points)
             points = np.asarray(points.numpy() if hasattr(points, "numpy") else points)
-        t = object_depth_targets(results, config=self.config, points=points, targets=self.targets)
+        t = object_depth_targets(results, config=self.config, points=points, targets=self.targets,
+                                 box_convention=self.box_convention)
         results["gt_depth"] = t.depth
         results["gt_depth_bins"] = t.bins.astype(np.int64)
         results["gt_depth_fg"] = t.fg
@@ -357,7 +367,8 @@ class DepthTargetsTransform:
         return results
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(config={self.config!r}, targets={self.targets!r})"
+        return (f"{type(self).__name__}(config={self.config!r}, targets={self.targets!r}, "
+                f"box_convention={self.box_convention!r})")
 
 
 def _register_with_mmdet3d() -> None:

@@ -131,8 +131,17 @@ def test_transform_on_a_results_dict_matches_online_targets(real):
     results = {"gt_bboxes_3d": got.boxes, "lidar2img": list(got.lidar2img), "img_shape": [(320, 800, 3)] * 6,
                "gt_labels_3d": np.array([classes.index(n) for n in sample.gt.detection_name]),
                "class_names": classes, "points": got.points}
-    out = DepthTargetsTransform(config.to_dict(), targets=KINDS)(results)
-    assert out is results
+    out = DepthTargetsTransform(config.to_dict(), targets=KINDS, box_convention="depthlabels")(dict(results))
+    # the same boxes as an mmdet3d >= 1.0 tensor (bottom centre) give the same targets
+    bottom = got.boxes.copy()
+    bottom[:, 2] -= bottom[:, 5] / 2
+    mmdet3d = DepthTargetsTransform(config.to_dict(), targets=KINDS, box_convention="mmdet3d")(
+        {**results, "gt_bboxes_3d": bottom})
+    np.testing.assert_array_equal(mmdet3d["gt_depth_bins"], out["gt_depth_bins"])
+    with pytest.raises(dl.ConfigError, match="box_convention"):
+        DepthTargetsTransform(config)(dict(results))  # a plain tensor's layout cannot be told
+    with pytest.raises(dl.ConfigError, match="box_convention"):
+        DepthTargetsTransform(config, box_convention="lidar")
     np.testing.assert_array_equal(out["gt_depth"], got.targets.depth)
     np.testing.assert_array_equal(out["gt_depth_bins"], got.targets.bins)
     np.testing.assert_array_equal(out["gt_depth_fg"], got.targets.fg)
@@ -141,7 +150,8 @@ def test_transform_on_a_results_dict_matches_online_targets(real):
     crossdtr = DepthTargetsTransform({"preset": "crossdtr"})
     assert crossdtr.config == dl.DepthConfig.preset("crossdtr")
     with pytest.raises(dl.ConfigError, match="points"):
-        DepthTargetsTransform(targets=("lidar",))({k: v for k, v in results.items() if k != "points"})
+        DepthTargetsTransform(targets=("lidar",), box_convention="depthlabels")(
+            {k: v for k, v in results.items() if k != "points"})
 
 
 def test_transform_registers_with_an_importable_registry(monkeypatch):
