@@ -9,7 +9,7 @@ import time
 import click
 
 from ._format import format_bytes
-from ._options import (config_from_options, dataset_options, output_size_option, parse_hw, preset_option,
+from ._options import (config_from_options, dataset_options, hw_callback, output_size_option, preset_option,
                        stride_option, targets_option)
 
 
@@ -35,7 +35,7 @@ def parse_workers(ctx, param, value: str) -> int | str:
 @preset_option
 @stride_option
 @output_size_option
-@click.option("--image-size", default=None, metavar="HxW",
+@click.option("--image-size", default=None, metavar="HxW", callback=hw_callback,
               help="Resize + crop each camera frame to this training size first (e.g. 512x1408; docs/formats.md).")
 @targets_option()
 @click.option("--no-maps", is_flag=True, help="Leave the dense maps out: geometry, box rows (and points) only.")
@@ -52,21 +52,21 @@ def precompute(dataroot, version, split, out, preset, stride, output_size, image
                dask_scheduler, shard_size, overwrite, force_unlock, quiet) -> None:
     """Precompute object-wise depth targets for every sample of a split into a zarr store.
 
-    The LiDAR target kinds also store the points projected into each camera. A rerun resumes and repairs: done shards that read back intact are skipped, the others
-    recomputed. A store made with another configuration is refused unless --overwrite. One
-    run at a time writes a store (a lock file STORE.lock beside it).
+    The LiDAR target kinds also store the points projected into each camera. A rerun resumes
+    and repairs: done shards that read back intact are skipped, the others recomputed. A store
+    made with another configuration is refused unless --overwrite. One run at a time writes a
+    store (a lock file STORE.lock beside it).
     """
     from depthlabels.precompute import precompute as run
 
     if dask_scheduler is not None and workers not in ("auto", 1):
         raise click.BadParameter("give --workers or --dask-scheduler, not both", param_hint="--workers")
     config = config_from_options(preset, stride, output_size)
-    size = parse_hw(image_size, "--image-size")
 
     bar = ProgressBar() if not quiet and sys.stderr.isatty() else None
     previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)  # unwind: workers killed, lock released
     try:
-        summary = run(dataroot, version, out, split=split, config=config, image_size=size, targets=kinds,
+        summary = run(dataroot, version, out, split=split, config=config, image_size=image_size, targets=kinds,
                       maps=not no_maps, workers=workers, dask_scheduler=dask_scheduler, overwrite=overwrite,
                       force_unlock=force_unlock, shard_size=shard_size, progress=bar)
     finally:

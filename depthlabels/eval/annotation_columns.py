@@ -15,7 +15,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from ..data._tables import record_error
+from ..data.nuscenes import record_error
 from ..data.categories import ATTRIBUTE_NAMES, CATEGORY_TO_DETECTION, DETECTION_CLASSES
 from ..data.gt_rules import box_velocities
 from .config import BIKE_RACK_CATEGORY

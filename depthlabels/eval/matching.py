@@ -22,7 +22,7 @@ from numba.extending import intrinsic
 from .._kernels.jit import kernel
 from ..errors import ConfigError
 
-__all__ = ["sort_order", "greedy_match", "pair_errors", "distance_xy", "load_kernels"]
+__all__ = ["sort_order", "greedy_match", "pair_errors", "distance_xy", "quaternion_yaw", "load_kernels"]
 
 
 @intrinsic
@@ -89,6 +89,50 @@ def _pair_errors_kernel(pred_xy, gt_xy, pred_vel, gt_vel, pred_wlh, gt_wlh, pred
     return trans, vel, scale, orient
 
 
+@kernel()
+def _heading_kernel(q):
+    """The rotated +x axis ``(x, y)`` of each quaternion, rounded as the devkit computes it."""
+    n = q.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        a, b, c, d = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
+        # pyquaternion's _normalise: np.dot(q, q) (BLAS ddot: a sequential FMA chain), then
+        # q / sqrt(.) unless within 1e-14 of 1 or zero (a zero quaternion stays zero)
+        squares = _fma(d, d, _fma(c, c, _fma(b, b, a * a)))
+        if not abs(1.0 - squares) < 1e-14:
+            norm = math.sqrt(squares)
+            if norm > 0:
+                a, b, c, d = a / norm, b / norm, c / norm, d / norm
+        # column 0 of (Q @ Qbar^T)[1:, 1:] (BLAS dgemm: over k in order, FMA); "+ 0.0" as the
+        # devkit's dgemv with [1, 0, 0] turns -0.0 into +0.0
+        out[i, 0] = _fma(c, -c, _fma(-d, d, _fma(a, a, b * b))) + 0.0
+        out[i, 1] = _fma(-b, -c, _fma(a, d, _fma(d, a, c * b))) + 0.0
+    return out
+
+
+def quaternion_yaw(rotation: np.ndarray) -> np.ndarray:
+    """Yaw (rad) of quaternions as the devkit's ``quaternion_yaw(Quaternion(q))`` computes it.
+
+    ``arctan2`` of the rotated +x axis, from pyquaternion's rotation matrix with its rounding
+    (a non-unit quaternion is normalised; a zero quaternion gives the zero matrix, so yaw 0).
+
+    Parameters
+    ----------
+    rotation : ndarray of shape (N, 4), float64
+        Quaternions ``(w, x, y, z)``, finite, any norm.
+
+    Returns
+    -------
+    ndarray of shape (N,), float64
+        Yaw in (-π, π].
+    """
+    q = np.ascontiguousarray(rotation, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise ConfigError(f"quaternion_yaw: rotation: expected shape (N, 4) as (w, x, y, z), got {q.shape}")
+    heading = _heading_kernel(q)
+    return np.arctan2(heading[:, 1], heading[:, 0])
+
+
 def load_kernels() -> None:
     """Load (or compile) the kernels now, with tiny inputs: the first call of a cached numba
     kernel in a process costs ~0.3 s, which then does not land inside a timed evaluation."""
@@ -96,6 +140,7 @@ def load_kernels() -> None:
     _greedy_match_kernel(np.zeros(1, np.int64), np.zeros(1, np.int64), one, np.array([0, 1], np.int64), one,
                          np.ones(1))
     _pair_errors_kernel(one, one, one, one, np.ones((1, 3)), np.ones((1, 3)), np.zeros(1), np.zeros(1), 1.0)
+    _heading_kernel(np.ones((1, 4)))
 
 
 def sort_order(score: np.ndarray) -> np.ndarray:
@@ -111,13 +156,19 @@ def sort_order(score: np.ndarray) -> np.ndarray:
     ndarray of shape (P,), int64
         Indices into ``score``; among equal scores the larger index comes first.
     """
+    score = np.asarray(score, dtype=np.float64)
+    if score.ndim != 1:
+        raise ConfigError(f"sort_order: score: expected shape (P,), got {score.shape}")
     return np.argsort(score, kind="stable")[::-1].astype(np.int64)
 
 
 def distance_xy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """xy centre distance (m) of (N, >=2) arrays, rounded as the matching kernel does."""
-    a = np.ascontiguousarray(a[:, :2], dtype=np.float64)
-    b = np.ascontiguousarray(b[:, :2], dtype=np.float64)
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] < 2 or a.shape[0] != b.shape[0] or b.ndim != 2 or b.shape[1] < 2:
+        raise ConfigError(f"distance_xy: expected two (N, >=2) arrays of one length, got {a.shape} and {b.shape}")
+    a = np.ascontiguousarray(a[:, :2])
+    b = np.ascontiguousarray(b[:, :2])
     zero = np.zeros(a.shape[0])
     ones = np.ones((a.shape[0], 3))
     return _pair_errors_kernel(a, b, a, a, ones, ones, zero, zero, 2 * math.pi)[0]
@@ -185,9 +236,15 @@ def pair_errors(pred_xy, gt_xy, pred_vel, gt_vel, pred_wlh, gt_wlh, pred_yaw, gt
         Centre distance (m), velocity error (m/s), ``1 - IoU`` of aligned boxes, and the
         absolute yaw difference (rad) in [0, π].
     """
-    def c(x, width=None):
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        return x.reshape(-1, width) if width else x.reshape(-1)
-
-    return _pair_errors_kernel(c(pred_xy, 2), c(gt_xy, 2), c(pred_vel, 2), c(gt_vel, 2),
-                               c(pred_wlh, 3), c(gt_wlh, 3), c(pred_yaw), c(gt_yaw), float(period))
+    m = np.shape(pred_xy)[0] if np.ndim(pred_xy) else -1
+    arrays = {"pred_xy": (pred_xy, (m, 2)), "gt_xy": (gt_xy, (m, 2)), "pred_vel": (pred_vel, (m, 2)),
+              "gt_vel": (gt_vel, (m, 2)), "pred_wlh": (pred_wlh, (m, 3)), "gt_wlh": (gt_wlh, (m, 3)),
+              "pred_yaw": (pred_yaw, (m,)), "gt_yaw": (gt_yaw, (m,))}
+    for name, (value, shape) in arrays.items():
+        if np.shape(value) != shape:
+            raise ConfigError(f"pair_errors: {name}: expected shape {shape}, got {np.shape(value)}")
+    if isinstance(period, bool) or not isinstance(period, (int, float, np.floating)) or not period > 0:
+        raise ConfigError(f"pair_errors: period: expected a positive angle (rad), got {period!r}")
+    c = {name: np.ascontiguousarray(value, dtype=np.float64) for name, (value, _) in arrays.items()}
+    return _pair_errors_kernel(c["pred_xy"], c["gt_xy"], c["pred_vel"], c["gt_vel"], c["pred_wlh"], c["gt_wlh"],
+                               c["pred_yaw"], c["gt_yaw"], float(period))
