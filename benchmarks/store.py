@@ -26,6 +26,7 @@ ratios of one run only, and say that the machine was shared.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import shutil
@@ -311,6 +312,7 @@ def main() -> None:
         f2_w2 = _precompute2(root, stores["f2-w2"], config, 2)
         f2_w1 = _precompute2(root, stores["f2-w1"], config, 1)
     disk1, disk2 = _disk(stores["f1-w2"]), _disk(stores["f2-w2"])
+    gc.collect()  # the tables of the runs above: not the reads' garbage to collect
     read1 = _format1(old_code, "read", str(stores["f1-w2"]), str(args.reads))["dense"]
     read2, crc_share = _reads2(stores["f2-w2"], args.reads)
     deliver = _delivery(stores["f2-w2"], args.reads)
