@@ -95,7 +95,7 @@ def dataset_options(split_default: str):
 
         @functools.wraps(func)
         def wrapper(*args, **kwargs):
-            if kwargs.get("dataroot") is not None and kwargs.get("gt_json") is None:
+            if kwargs.get("dataroot") is not None and kwargs.get("gt_json") is None and kwargs.get("info") is None:
                 kwargs["version"], kwargs["split"] = _resolve_dataset(kwargs["dataroot"], kwargs["version"],
                                                                       kwargs["split"], split_default)
             return func(*args, **kwargs)

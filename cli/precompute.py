@@ -30,6 +30,9 @@ def parse_workers(ctx, param, value: str) -> int | str:
 @click.option("--dataroot", required=True, type=click.Path(file_okay=False, exists=True),
               help="nuScenes-format dataroot (tables under DATAROOT/VERSION).")
 @dataset_options("required")
+@click.option("--info", default=None, type=click.Path(dir_okay=False, exists=True),
+              help="Read the samples from this info pkl (mmdet3d, BEVDet, BEVDepth) instead of the tables; paths in "
+                   "it are relative to --dataroot. No --version / --split with it.")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=True, file_okay=False),
               help="Store directory (STORE.zarr).")
 @preset_option
@@ -48,7 +51,7 @@ def parse_workers(ctx, param, value: str) -> int | str:
 @click.option("--overwrite", is_flag=True, help="Replace an existing store made with another configuration.")
 @click.option("--force-unlock", is_flag=True, help="Break the store's writer lock whoever holds it.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary line.")
-def precompute(dataroot, version, split, out, preset, stride, output_size, image_size, kinds, no_maps, workers,
+def precompute(dataroot, version, split, info, out, preset, stride, output_size, image_size, kinds, no_maps, workers,
                dask_scheduler, shard_size, overwrite, force_unlock, quiet) -> None:
     """Precompute object-wise depth targets for every sample of a split into a zarr store.
 
@@ -59,6 +62,9 @@ def precompute(dataroot, version, split, out, preset, stride, output_size, image
     """
     from depthlabels.precompute import precompute as run
 
+    if info is not None and (version is not None or split is not None):
+        raise click.BadParameter("an info pkl is a split already: give no --version / --split with it",
+                                 param_hint="--info")
     if dask_scheduler is not None and workers not in ("auto", 1):
         raise click.BadParameter("give --workers or --dask-scheduler, not both", param_hint="--workers")
     config = config_from_options(preset, stride, output_size)
@@ -68,7 +74,7 @@ def precompute(dataroot, version, split, out, preset, stride, output_size, image
     try:
         summary = run(dataroot, version, out, split=split, config=config, image_size=image_size, targets=kinds,
                       maps=not no_maps, workers=workers, dask_scheduler=dask_scheduler, overwrite=overwrite,
-                      force_unlock=force_unlock, shard_size=shard_size, progress=bar)
+                      force_unlock=force_unlock, shard_size=shard_size, info=info, progress=bar)
     finally:
         signal.signal(signal.SIGTERM, previous)
         if bar is not None:

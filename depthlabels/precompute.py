@@ -186,7 +186,7 @@ class PrecomputeJob:
     image_size: tuple[int, int] | None
     cameras: tuple[str, ...]
     classes: tuple[str, ...]
-    tokens_file: str = ""
+    info: str = ""
     run_id: str = ""
 
 
@@ -204,10 +204,13 @@ def _worker_state(job: PrecomputeJob) -> dict[str, Any]:
         if _STATE.get("run_id") != job.run_id or _STATE.get("pid") != os.getpid():
             _STATE.clear()
             _STATE.update(run_id=job.run_id, pid=os.getpid())
-        if "tables" not in _STATE:
-            from .data.nuscenes import NuScenesTables
+        if "tables" not in _STATE and "source" not in _STATE:
+            if job.info:
+                _STATE["source"] = _info_source(job, job.cameras)
+            else:
+                from .data.nuscenes import NuScenesTables
 
-            _STATE["tables"] = NuScenesTables(job.dataroot, job.version)
+                _STATE["tables"] = NuScenesTables(job.dataroot, job.version)
         if "spec" not in _STATE:
             from .store._reader import load_spec
             from .store._layout import read_tokens
@@ -223,8 +226,21 @@ def _load(job: PrecomputeJob, tables, token: str):
     return load_sample(tables, token, classes=job.classes, min_points=None, cameras=job.cameras)
 
 
-def _record(job: PrecomputeJob, state: dict[str, Any], token: str):
-    sample = _load(job, state["tables"], token)
+def _info_source(job: PrecomputeJob, cameras: Sequence[str] | None):
+    """The info pkl's samples (every box of the job's classes, cameras in ``cameras`` order)."""
+    from .data.source import open_source
+
+    return open_source(info=job.info, dataroot=job.dataroot, classes=job.classes, min_points=None, cameras=cameras)
+
+
+def _record(job: PrecomputeJob, state: dict[str, Any], index: int, token: str):
+    if "source" in state:
+        sample = state["source"][index]
+        if sample.token != token:
+            raise DatasetError(f"{job.info}: sample {index} is {sample.token!r}, the store has {token!r} there "
+                               "(the info pkl changed during the run)")
+    else:
+        sample = _load(job, state["tables"], token)
     points = None
     if "lidar" in job.targets or "object-lidar" in job.targets:
         from .data.points import load_points
@@ -253,7 +269,7 @@ def _run_unit(job: PrecomputeJob, shards: Sequence[int]) -> tuple[int, int]:
             for index in range(writer.lo, writer.hi):
                 if _ON_COMPUTE is not None:
                     _ON_COMPUTE(index)
-                writer.add(index, _record(job, state, tokens[index]))
+                writer.add(index, _record(job, state, index, tokens[index]))
             nbytes += writer.commit()
         except BaseException:
             writer.abort()
@@ -324,6 +340,7 @@ def precompute(
     overwrite: bool = False,
     force_unlock: bool = False,
     shard_size: int | None = None,
+    info: str | Path | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> PrecomputeSummary:
     """Fill (or resume, or repair) a target store for every sample of a dataset split.
@@ -331,9 +348,10 @@ def precompute(
     Parameters
     ----------
     dataroot : str or Path
-        nuScenes-format dataroot (tables under ``dataroot/version``).
-    version : str
-        Table folder, e.g. ``"v1.0-trainval"``.
+        nuScenes-format dataroot (tables under ``dataroot/version``); with ``info``, the root the
+        pkl's image and LiDAR paths are relative to.
+    version : str or None
+        Table folder, e.g. ``"v1.0-trainval"`` (None with ``info``).
     out : str or Path
         Store directory.
     split : str, path or list of scene names, optional
@@ -358,6 +376,10 @@ def precompute(
         Replace an existing store made with another configuration (or a format-1 store).
     force_unlock : bool
         Break the writer lock whoever holds it.
+    info : str or Path, optional
+        An info pkl (mmdet3d v2 / legacy, BEVDet, BEVDepth: :func:`depthlabels.data.open_source`)
+        instead of the tables: its samples, in its order, with its calibration and GT (every box
+        of the config's classes). No ``split`` with it (a pkl is a split already).
     shard_size : int, optional
         Samples per shard (default :data:`~depthlabels.store.DEFAULT_SHARD_SIZE`, at most N); the
         unit of writing, resuming and repairing.
@@ -401,16 +423,32 @@ def precompute(
     dataroot = Path(dataroot).resolve()
     out = Path(out).resolve()
 
-    tables = NuScenesTables(dataroot, version)
-    tokens = tables.sample_tokens(split)
-    if not tokens:
-        raise DatasetError(f"{tables.table_root}: split {split!r} has no samples")
     classes = tuple(config.classes) if config.classes is not None else tuple(DETECTION_CLASSES)
-    job = PrecomputeJob(dataroot=str(dataroot), version=str(version), store=str(out), config=config,
-                        targets=kinds, image_size=size, cameras=tuple(tables.channels()), classes=classes,
-                        run_id=uuid.uuid4().hex)
-
-    first = _load(job, tables, tokens[0])
+    if info is not None:
+        if split is not None:
+            raise ConfigError("split: an info pkl is a split already; give no split with info=")
+        info = str(Path(info).resolve())
+        probe = PrecomputeJob(dataroot=str(dataroot), version="", store=str(out), config=config, targets=kinds,
+                              image_size=size, cameras=(), classes=classes, info=info)
+        source = _info_source(probe, None)
+        first = source[0]
+        job = dataclasses.replace(probe, cameras=first.channels, run_id=uuid.uuid4().hex)
+        source = _info_source(job, job.cameras)
+        tokens = list(source.tokens)
+        box_counts = [len(sample.gt) for sample in source]  # every sample read once, none kept
+        dataset = {"version": source.describe().get("layout"), "split": None, "info": info, "dataroot": str(dataroot)}
+        tables = None
+    else:
+        tables = NuScenesTables(dataroot, version)
+        tokens = tables.sample_tokens(split)
+        if not tokens:
+            raise DatasetError(f"{tables.table_root}: split {split!r} has no samples")
+        job = PrecomputeJob(dataroot=str(dataroot), version=str(version), store=str(out), config=config,
+                            targets=kinds, image_size=size, cameras=tuple(tables.channels()), classes=classes,
+                            run_id=uuid.uuid4().hex)
+        first = _load(job, tables, tokens[0])
+        box_counts = [len(tables.sample_annotations(t)) for t in tokens]
+        dataset = {"version": str(version), "split": _split_attr(split), "dataroot": str(dataroot)}
     sizes = first.image_sizes
     if size is None:
         if not np.all(sizes == sizes[0]):
@@ -427,21 +465,21 @@ def precompute(
     if shard_size is None:  # resuming: the existing store's shard size; else the default
         shard_size = _existing_shard_size(out) or DEFAULT_SHARD_SIZE
     per_shard = min(int(shard_size), len(tokens))
-    annotations = np.array([len(tables.sample_annotations(t)) for t in tokens], dtype=np.int64)
-    shard_rows = np.add.reduceat(annotations, np.arange(0, len(tokens), per_shard))
+    shard_rows = np.add.reduceat(np.asarray(box_counts, dtype=np.int64), np.arange(0, len(tokens), per_shard))
     uv_scale, depth_scale = points_scales(sizes, config.depth_max)
     spec = StoreSpec(
         config=config, cameras=job.cameras, image_size=frame, output_shape=(out_h, out_w), targets=kinds,
         box_names=classes, shard_size=per_shard, box_rows_per_shard=round_rows(int(shard_rows.max())),
         maps=bool(maps), points_uv_scale=uv_scale, points_depth_scale=depth_scale,
-        dataset={"version": str(version), "split": _split_attr(split), "dataroot": str(dataroot)},
+        dataset=dataset,
         image=image_info,
     )
     with WriterLock(out, force_unlock=force_unlock):
         state = create_store(out, spec, tokens, overwrite=overwrite)
-        with _STATE_LOCK:  # the serial path reuses this process's tables
+        with _STATE_LOCK:  # the serial path reuses this process's tables (or source)
             _STATE.clear()
-            _STATE.update(run_id=job.run_id, pid=os.getpid(), tables=tables)
+            _STATE.update(run_id=job.run_id, pid=os.getpid(), **({"tables": tables} if tables is not None
+                                                                  else {"source": source}))
         units = [[int(s)] for s in state.todo_shards]
         todo = sum(min(per_shard, len(tokens) - s[0] * per_shard) for s in units)
         log.info("%s: %d samples in %d shard(s), %d already done, %d to compute", out, len(tokens),

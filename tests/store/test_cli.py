@@ -215,3 +215,18 @@ def test_a_lock_held_elsewhere_exits_2_naming_the_holder_unless_forced(synth_roo
     forced = invoke(*precompute_args(synth_root, out, "--quiet", "--force-unlock"))
     assert forced.exit_code == 0, forced.output
     assert dl.open_targets(out).done.all() and not lock.exists()
+
+
+def test_precompute_from_an_info_pkl(tmp_path):
+    from depthlabels.data.synth import info_pkl_path, write_synthetic_dataset
+
+    root = write_synthetic_dataset(tmp_path / "root", scenes=2, samples=2, seed=3, results=False, sweeps=0,
+                                   infos=True)
+    pkl = info_pkl_path(root, "val", "v2")
+    out = tmp_path / "i.zarr"
+    ok = invoke("precompute", "--dataroot", root, "--info", pkl, "--out", out, "--stride", "8", "--image-size",
+                "90x176")
+    assert ok.exit_code == 0, ok.output
+    assert SUMMARY.match(ok.output.strip()) and dl.open_targets(out).done.all()
+    both = invoke("precompute", "--dataroot", root, "--info", pkl, "--split", "val", "--out", tmp_path / "x.zarr")
+    assert both.exit_code == 2 and "no --version / --split" in both.output and not (tmp_path / "x.zarr").exists()

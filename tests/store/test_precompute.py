@@ -292,3 +292,27 @@ def test_no_maps_keeps_the_geometry_and_box_rows(serial_store, synth_root, tmp_p
         assert np.array_equal(full.lidar_points(i)["uv"], lean.lidar_points(i)["uv"])
     on_disk = {p.name: sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) for p in (serial_store, out)}
     assert on_disk[out.name] < on_disk[serial_store.name]
+
+
+def test_an_info_pkl_gives_the_tables_store(tmp_path):
+    """precompute --info: the samples of a pkl (its order) hold what the tables' store holds."""
+    from depthlabels.data.synth import info_pkl_path, write_synthetic_dataset
+
+    root = write_synthetic_dataset(tmp_path / "root", scenes=2, samples=3, seed=5, lidar=True, results=False,
+                                   sweeps=0, infos=True)
+    args = dict(config=CONFIG, image_size=IMAGE_SIZE, targets="objects,lidar", workers=1)
+    precompute(root, VERSION, tmp_path / "tables.zarr", split="val", **args)
+    pkl = info_pkl_path(root, "val", "v2")
+    summary = precompute(root, None, tmp_path / "info.zarr", info=pkl, **args)
+    tables, info = dl.open_targets(tmp_path / "tables.zarr"), dl.open_targets(tmp_path / "info.zarr")
+    assert summary.written == len(info) == len(tables) > 0 and info.attrs["dataset"]["info"] == str(pkl.resolve())
+    assert sorted(info.sample_tokens) == sorted(tables.sample_tokens) and info.cameras == tables.cameras
+    for token in info.sample_tokens:
+        a, b = tables[token], info[token]
+        assert all(np.array_equal(a[k], b[k]) for k in a), token
+        ga, gb = tables.geometry(token), info.geometry(token)
+        assert np.allclose(ga.boxes, gb.boxes) and ga.names.tolist() == gb.names.tolist()
+        assert np.allclose(ga.lidar2img, gb.lidar2img)
+        assert np.array_equal(tables.boxes(token)["box_index"], info.boxes(token)["box_index"])
+    with pytest.raises(dl.ConfigError, match="split"):
+        precompute(root, None, tmp_path / "x.zarr", info=pkl, split="val", **args)
