@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 
 import click
@@ -37,7 +38,6 @@ def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray
     Writes OUT/metrics_summary.json and OUT/metrics_details.json (the devkit's files) and prints
     the devkit's table and the pedestrian AP at 0.5 / 1 / 4 m.
     """
-    from depthlabels.eval.oddities import EvalInputWarning
     from depthlabels.eval.pipeline import run_evaluation
 
     ctx = click.get_current_context()
@@ -46,22 +46,32 @@ def evaluate(results, dataroot, version, split, gt_json, out, config, plots, ray
         raise click.BadParameter("give either --gt or --dataroot, not both", param_hint="--gt")
     if gt_json is None and not dataroot_given:
         raise click.UsageError("the ground truth is missing: give --dataroot D --version V --split S, or --gt GT.json")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", EvalInputWarning)
+    with input_warnings_to_stderr():
         run = run_evaluation(
             results, out, gt_json=gt_json, dataroot=dataroot if gt_json is None else None,
             version=version, split=split, config=config, plots=plots, ray_analysis=ray_analysis,
             ray_angle_deg=ray_angle, distance_bins=distance_bins, subset=subset,
             convention_check=not no_convention_check, strict=strict)
+    click.echo(run.text)
+    for warning in run.warnings:
+        click.echo(f"warning: {warning}", err=True)
+    click.echo(f"\n{written_line(out, run.files)}")
+
+
+@contextlib.contextmanager
+def input_warnings_to_stderr():
+    """Print each :class:`~depthlabels.eval.oddities.EvalInputWarning` raised inside as one
+    ``warning: ...`` line on stderr (after the block); other warnings pass on unchanged."""
+    from depthlabels.eval.oddities import EvalInputWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EvalInputWarning)
+        yield
     for w in caught:
         if issubclass(w.category, EvalInputWarning):
             click.echo(f"warning: {w.message}", err=True)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    click.echo(run.text)
-    for warning in run.warnings:
-        click.echo(f"warning: {warning}", err=True)
-    click.echo(f"\n{written_line(out, run.files)}")
 
 
 def written_line(out, files) -> str:

@@ -118,7 +118,10 @@ class _Outcome:
 
 
 def _can_fork() -> bool:
-    return "fork" in multiprocessing.get_all_start_methods() and (os.cpu_count() or 1) > 1
+    """Whether two more processes can run beside this one: fork exists and this process may use
+    more than one core (its affinity, not the machine's count)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return "fork" in multiprocessing.get_all_start_methods() and cores > 1
 
 
 def _child(conn, compute) -> None:

@@ -89,3 +89,20 @@ def test_main_maps_library_errors_to_exit_2(tmp_path, capsys):
 def test_gt_command_bad_dataroot_exit_2(tmp_path):
     r = _run("gt", "--dataroot", tmp_path, "--version", "v1.0-mini", "--split", "mini_val", "--out", tmp_path / "g.json")
     assert r.exit_code == 2 and "error:" in r.stderr
+
+
+def test_absent_split_scenes_warn_once_and_strict_refuses(tmp_path):
+    """A partial copy of a split: `gt` and `eval` warn in one line and go on; --strict exits 2."""
+    from depthlabels.data.synth import synthetic_results, synthetic_tables, write_results, write_tables
+
+    ds = synthetic_tables(2, 3, 4, "v1.0-mini", boxes_per_sample=8, sweeps=0)  # mini_val names 2 scenes
+    write_tables(tmp_path / "d", ds)
+    results = write_results(tmp_path / "r.json", synthetic_results(ds, seed=1))
+    args = ["--dataroot", tmp_path / "d", "--version", "v1.0-mini", "--split", "mini_val"]
+    for command in (["gt", *args, "--out", tmp_path / "gt.json"], ["eval", results, *args, "--out", tmp_path / "o"]):
+        r = _run(*command)
+        assert r.exit_code == 0, r.output
+        lines = [line for line in r.stderr.splitlines() if line.startswith("warning: ")]
+        assert len(lines) == 1 and "absent" in lines[0] and "1 of 2" in lines[0], r.stderr
+        r = _run(*command, "--strict")
+        assert r.exit_code == 2 and r.stderr.startswith("error: ") and "strict" in r.stderr
