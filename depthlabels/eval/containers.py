@@ -89,7 +89,12 @@ class EvalBoxes:
                    z(0, np.int16), z(0, np.int8), z(0), z(0, np.int64))
 
     def select(self, mask: np.ndarray) -> "EvalBoxes":
-        """The boxes where ``mask`` (N,) bool is true, order kept; samples unchanged."""
+        """The boxes where ``mask`` is true, order kept; samples unchanged.
+
+        Parameters
+        ----------
+        mask : ndarray of shape (N,), bool
+        """
         fields = {f.name: getattr(self, f.name)[mask] for f in dataclasses.fields(self)
                   if f.name != "sample_tokens" and getattr(self, f.name) is not None}
         return EvalBoxes(sample_tokens=self.sample_tokens, **fields)

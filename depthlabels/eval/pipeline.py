@@ -6,7 +6,7 @@ import dataclasses
 import json
 import multiprocessing
 import os
-import warnings as warnings_module
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
@@ -126,8 +126,8 @@ def _can_fork() -> bool:
 
 def _child(conn, compute) -> None:
     try:
-        with warnings_module.catch_warnings(record=True) as caught:
-            warnings_module.simplefilter("always")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             value = compute()
         conn.send(("ok", value, [(str(w.message), w.category) for w in caught]))
     except DepthLabelsError as exc:
@@ -165,7 +165,7 @@ def _forked(compute):
         if status == "crash":
             return compute()
         for message, category in caught:
-            warnings_module.warn(message, category, stacklevel=3)
+            warnings.warn(message, category, stacklevel=3)
         return value
 
     return wait
@@ -216,11 +216,11 @@ def run_evaluation(
                                        subset=subset, strict=strict, split=lambda gt: split)
     files = list(write_report(result, out).values())
     texts = [format_summary(result.summary)]
-    warnings: list[str] = []
+    convention_warnings: list[str] = []
     if convention_check:
         from .conventions import check_conventions
 
-        warnings = check_conventions(result)
+        convention_warnings = check_conventions(result)
     distance = rays = None
     if distance_bins is not None:
         from .distance import evaluate_by_distance
@@ -242,5 +242,5 @@ def run_evaluation(
         from .plots import write_plots
 
         files.extend(write_plots(result, Path(out) / "plots"))
-    return RunOutput(result=result, text="\n\n".join(texts), warnings=warnings, files=files,
+    return RunOutput(result=result, text="\n\n".join(texts), warnings=convention_warnings, files=files,
                      rays=rays, distance=distance)
