@@ -60,6 +60,6 @@ def read_input(path: str | Path, *, limit: int, error: type[Exception], what: st
                 raise error(f"{source}: {info.st_size} bytes, more than the {limit} bytes a {what} may have")
             if mapped and info.st_size:
                 return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-            return f.read(limit + 1)
+            return f.read(info.st_size)  # (a regular file within the limit: read(limit) would reserve the limit)
     except OSError as exc:
         raise error(f"{source}: cannot read the {what} ({exc.strerror or exc})") from None
