@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from .config import DepthConfig
-from .errors import ConfigError, DatasetError, MissingExtraError
+from .errors import ConfigError, DatasetError
 from .frame import CameraFrame
 from .targets import parse_targets
 
@@ -291,6 +291,10 @@ def precompute(
     size = None if image_size is None else tuple(int(v) for v in image_size)
     if size is not None and (len(size) != 2 or min(size) <= 0):
         raise ConfigError(f"image_size: expected positive (H, W), got {image_size!r}")
+    if dask_scheduler is not None:  # a typo or a stopped scheduler fails before the tables are read
+        from ._dask import check_scheduler_address
+
+        check_scheduler_address(dask_scheduler)
     dataroot = Path(dataroot).resolve()
     out = Path(out).resolve()
 
@@ -397,14 +401,10 @@ def _run_pool(job: PrecomputeJob, blocks: list, workers: int, report: Callable[[
 
 def _run_dask(job: PrecomputeJob, blocks: list, address: str, report: Callable[[int], None]) -> None:
     """Blocks as tasks on a Dask distributed cluster; each worker process writes its own chunks."""
-    try:
-        from distributed import Client, as_completed
-    except ImportError:
-        raise MissingExtraError("dask", "distributed", "precompute with a Dask scheduler") from None
-    try:
-        client = Client(address, set_as_default=False, timeout="30s")
-    except (OSError, TimeoutError) as exc:
-        raise ConfigError(f"dask_scheduler: cannot connect to {address!r} ({exc})") from None
+    from ._dask import connect_client
+
+    client = connect_client(address)  # a ConfigError within seconds for a bad or unreachable address
+    from distributed import as_completed
     try:
         futures = client.map(_run_block, [job] * len(blocks), blocks, pure=False)
         for fut in as_completed(futures, loop=client.loop):
