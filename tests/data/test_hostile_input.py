@@ -54,8 +54,8 @@ def _reconstruct():
 def _object_array_from_raw_bytes() -> bytes:
     """An object dtype whose state clears its flags, filled with raw bytes: numpy would read them as pointers."""
     dtype = _State(np.dtype, ("O", False, True), (3, "|", None, None, None, 8, 8, 0))
-    array = _State(_reconstruct(), (np.ndarray, (0,), b"b"), (1, (4,), dtype, False, b"\x41" * 32))
-    return pickle.dumps({"infos": [{"gt_boxes": array}]}, protocol=2)
+    array = _State(_reconstruct(), (np.ndarray, (0,), b"b"), (1, (2,), dtype, False, b"\x41" * 16))
+    return pickle.dumps({"data_list": [{"token": array}]}, protocol=2)  # the reader formats the token: SIGSEGV
 
 
 def _run_loader(path: Path) -> subprocess.CompletedProcess:
@@ -69,7 +69,7 @@ def _run_loader(path: Path) -> subprocess.CompletedProcess:
 def test_object_array_of_raw_bytes_is_refused_not_a_crash(tmp_path):
     path = tmp_path / "crash.pkl"
     path.write_bytes(_object_array_from_raw_bytes())
-    assert len(path.read_bytes()) < 400
+    assert len(path.read_bytes()) < 300
     proc = _run_loader(path)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])  # -11 = SIGSEGV
     assert "object dtype" in proc.stdout and "refused" in proc.stdout, proc.stdout
