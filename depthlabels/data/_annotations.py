@@ -95,10 +95,12 @@ class AnnotationColumns:
                          "visibility_token": list(visibilities), "attribute_tokens": list(attributes)}
         lookups = {field: {token: i for i, token in enumerate(tokens)} for field, tokens in self._targets.items()}
         lookups["visibility_token"][""] = -1  # no visibility (Lyft)
-        parts: dict[str, list[np.ndarray]] = {name: [] for name in (
-            "token", "hash", "prev_hash", "next_hash", "sample", "instance", "visibility", "attribute", "prev_token",
-            "next_token", "translation",
-            "size", "rotation", "num_lidar_pts", "num_radar_pts")}
+        # rows: fewer than one per 200 bytes of file (a nuScenes record is ~500 B); more is grown into
+        try:
+            size = path.stat().st_size
+        except OSError:  # the decoder names the missing / unreadable file
+            size = 0
+        parts = _Growing(size // 200 + 1024)
         self._odd: dict[int, dict[str, Any]] = {}  # row -> fields the columns cannot hold
         first = 0
         for records in decode_chunks(path, "sample_annotation", _Decoded):
@@ -116,14 +118,14 @@ class AnnotationColumns:
             raise record_error(self.path, bad.token, field, f"points to {target} {getattr(bad, field)!r}, which "
                                f"is not in {target}.json") from None
 
-    def _add(self, records: list, first: int, parts: dict[str, list], lookups: dict[str, dict]) -> None:
+    def _add(self, records: list, first: int, parts: "_Growing", lookups: dict[str, dict]) -> None:
         n = len(records)
         tokens = list(map(attrgetter("token"), records))
-        parts["token"].append(_encoded(tokens))
-        parts["hash"].append(np.fromiter(map(hash, tokens), dtype=np.int64, count=n))
-        parts["sample"].append(self._rows(records, "sample_token", lookups["sample_token"], "sample"))
-        parts["instance"].append(self._rows(records, "instance_token", lookups["instance_token"], "instance"))
-        parts["visibility"].append(self._rows(records, "visibility_token", lookups["visibility_token"],
+        parts.append("token", _encoded(tokens))
+        parts.append("hash", np.fromiter(map(hash, tokens), dtype=np.int64, count=n))
+        parts.append("sample", self._rows(records, "sample_token", lookups["sample_token"], "sample"))
+        parts.append("instance", self._rows(records, "instance_token", lookups["instance_token"], "instance"))
+        parts.append("visibility", self._rows(records, "visibility_token", lookups["visibility_token"],
                                               "visibility"))
         attributes = lookups["attribute_tokens"]
         attribute = np.full(n, -1, dtype=np.int32)
@@ -137,15 +139,15 @@ class AnnotationColumns:
             attribute[i] = attributes[tokens[0]]
             if len(tokens) > 1:
                 self._odd.setdefault(first + i, {})["attribute_tokens"] = tokens
-        parts["attribute"].append(attribute)
+        parts.append("attribute", attribute)
         for column in ("prev", "next"):
             links = list(map(attrgetter(column), records))
-            parts[f"{column}_token"].append(_encoded(links))
-            parts[f"{column}_hash"].append(np.fromiter(map(hash, links), dtype=np.int64, count=n))
+            parts.append(f"{column}_token", _encoded(links))
+            parts.append(f"{column}_hash", np.fromiter(map(hash, links), dtype=np.int64, count=n))
         for field, width in _WIDTHS.items():
             values = list(map(attrgetter(field), records))
             if (np.fromiter(map(len, values), dtype=np.int64, count=n) == width).all():
-                parts[field].append(np.fromiter(chain.from_iterable(values), dtype=np.float64,
+                parts.append(field, np.fromiter(chain.from_iterable(values), dtype=np.float64,
                                                 count=n * width).reshape(n, width))
                 continue
             column = np.full((n, width), np.nan)
@@ -154,14 +156,12 @@ class AnnotationColumns:
                     column[i] = v
                 else:
                     self._odd.setdefault(first + i, {})[field] = v
-            parts[field].append(column)
+            parts.append(field, column)
         for field in ("num_lidar_pts", "num_radar_pts"):
-            parts[field].append(np.fromiter(map(attrgetter(field), records), dtype=np.int64, count=n))
+            parts.append(field, np.fromiter(map(attrgetter(field), records), dtype=np.int64, count=n))
 
-    def _finish(self, parts: dict[str, list], n: int) -> None:
-        def joined(name: str, empty: np.ndarray) -> np.ndarray:
-            chunks = parts.pop(name)
-            return np.concatenate(chunks) if chunks else empty
+    def _finish(self, parts: "_Growing", n: int) -> None:
+        joined = parts.take
 
         self.tokens = joined("token", np.zeros(0, dtype="S1"))
         hashes = joined("hash", np.zeros(0, dtype=np.int64))
@@ -264,6 +264,39 @@ class AnnotationColumns:
     def records(self) -> "_Records":
         """Every record, rebuilt on access: a read-only sequence in row order."""
         return _Records(self)
+
+
+class _Growing:
+    """Columns filled a chunk at a time, in arrays allocated once and grown by doubling.
+
+    Per-chunk arrays joined at the end would leave the process's heap full of freed chunks
+    (~300 MB of resident memory at trainval size); one large allocation per column is mapped
+    memory of which only the rows written become resident, and is returned to the system when freed.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.arrays: dict[str, np.ndarray] = {}
+        self.lengths: dict[str, int] = {}
+
+    def append(self, name: str, values: np.ndarray) -> None:
+        array = self.arrays.get(name)
+        start = self.lengths.get(name, 0)
+        stop = start + len(values)
+        if array is None or stop > len(array) or array.dtype != np.promote_types(array.dtype, values.dtype):
+            size = max(stop, self.capacity if array is None else 2 * len(array) if stop > len(array) else len(array))
+            dtype = values.dtype if array is None else np.promote_types(array.dtype, values.dtype)
+            grown = np.empty((size, *values.shape[1:]), dtype=dtype)
+            if array is not None:
+                grown[:start] = array[:start]
+            array = self.arrays[name] = grown
+        array[start:stop] = values
+        self.lengths[name] = stop
+
+    def take(self, name: str, empty: np.ndarray) -> np.ndarray:
+        """The rows written of column ``name`` (a view; the unwritten rest is never touched), or ``empty``."""
+        array = self.arrays.pop(name, None)
+        return empty if array is None else array[:self.lengths[name]]
 
 
 class _TokenRows(Mapping):
