@@ -12,14 +12,16 @@ table-free file that stores the result is :mod:`.gt_json`.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from ..data._tables import TABLE_NAMES, decode_chunks
+from ..data.nuscenes import TABLE_NAMES
 from ..errors import DatasetError
 from ._bulk import gc_paused
+from .oddities import EvalInputWarning
 from .annotation_columns import RACK, Annotation, AnnotationColumns, velocities
 from .containers import EvalBoxes, GroundTruth
 
@@ -44,7 +46,7 @@ EVAL_TABLES = tuple(name for name in TABLE_NAMES if name != "sample_annotation")
 
 
 def gt_from_tables(tables, split: str | Path | Sequence[str] | None = None, *,
-                   cameras: bool = True) -> GroundTruth:
+                   cameras: bool = True, strict: bool = False) -> GroundTruth:
     """Ground truth of a split from a :class:`depthlabels.data.NuScenesTables`.
 
     Parameters
@@ -52,11 +54,15 @@ def gt_from_tables(tables, split: str | Path | Sequence[str] | None = None, *,
     tables : NuScenesTables
         The loaded tables. When loaded without ``sample_annotation`` (``tables=EVAL_TABLES``,
         as :func:`load_gt` does), that table is decoded here, column-wise, from
-        ``tables.table_root``.
+        ``tables.table_path("sample_annotation")``.
     split : str, Path, sequence of str or None
         What ``tables.sample_tokens`` accepts (a split name, a split file, tokens); None = all.
     cameras : bool
         Also record each camera's optical centre (for the ray analysis).
+    strict : bool
+        Split scenes absent from the tables are an error; without it, one
+        :class:`~depthlabels.eval.oddities.EvalInputWarning` names them and the present scenes
+        are evaluated (as the devkit does).
 
     Raises
     ------
@@ -66,21 +72,24 @@ def gt_from_tables(tables, split: str | Path | Sequence[str] | None = None, *,
         record or a dangling sample / instance / attribute reference (file, token, field).
     """
     with gc_paused():
-        return _gt_from_tables(tables, split, cameras)
+        return _gt_from_tables(tables, split, cameras, strict)
 
 
-def _gt_from_tables(tables, split, cameras: bool) -> GroundTruth:
-    tokens = tables.sample_tokens(split)
+def _warn_absent(line: str) -> None:
+    warnings.warn(line, EvalInputWarning, stacklevel=4)
+
+
+def _gt_from_tables(tables, split, cameras: bool, strict: bool) -> GroundTruth:
+    tokens = tables.sample_tokens(split, strict=strict, warn=_warn_absent)
     n_samples = len(tokens)
-    table_root = Path(tables.table_root)
-    ann_path = table_root / "sample_annotation.json"
+    ann_path = tables.table_path("sample_annotation")
 
     # -- annotations: all of them (velocities link across samples), then those of the split --------
     columns = AnnotationColumns(tables, ann_path)
     if "sample_annotation" in tables.loaded_tables():
         columns.add(list(tables.records("sample_annotation")), fixed_width=False)
     else:
-        for chunk in decode_chunks(ann_path, "sample_annotation", Annotation, chunk=4096):
+        for chunk in tables.decode_chunks("sample_annotation", Annotation, chunk=4096):
             columns.add(chunk, fixed_width=True)
     ann_tokens = columns.tokens
     cols = columns.finish()
@@ -103,6 +112,7 @@ def _gt_from_tables(tables, split, cameras: bool) -> GroundTruth:
         i = rows[many[0]]
         raise DatasetError(f"{ann_path}: record {ann_tokens[i]!r}: field 'attribute_tokens': "
                            f"{cols['n_attributes'][i]} attributes, the evaluation allows at most one")
+    _check_boxes(ann_path, ann_tokens, rows, translation, cols["size"], cols["rotation"])
     velocity = (velocities(cols["prev"], cols["next"], sample_stamp[cols["sample"]], translation)[rows]
                 if translation.size else np.zeros((0, 2)))
     n = rows.size
@@ -131,7 +141,7 @@ def _gt_from_tables(tables, split, cameras: bool) -> GroundTruth:
     lidar = tables.lidar_channel
     missing = [tokens[s] for s in range(n_samples) if lidar not in keyframes[s]]
     if missing:
-        raise DatasetError(f"{table_root / 'sample_data.json'}: sample {missing[0]!r} has no {lidar} keyframe")
+        raise DatasetError(f"{tables.table_path('sample_data')}: sample {missing[0]!r} has no {lidar} keyframe")
     lidar_sd = [kf[lidar] for kf in keyframes]
     pose_rot, pose_t = _rigid([poses[sd.ego_pose_token] for sd in lidar_sd])
     cal_rot, cal_t = _rigid([calibs[sd.calibrated_sensor_token] for sd in lidar_sd])
@@ -163,16 +173,35 @@ def _gt_from_tables(tables, split, cameras: bool) -> GroundTruth:
     )
 
 
-def load_gt(dataroot: str | Path, version: str, split: str | Path | Sequence[str] | None, *,
-            cameras: bool = True) -> GroundTruth:
+def _check_boxes(path: Path, tokens: list[str], rows: np.ndarray, translation: np.ndarray, size: np.ndarray,
+                 rotation: np.ndarray) -> None:
+    """The evaluated annotations' boxes are what the evaluation (and a GT JSON file) can hold:
+    finite centres (the devkit asserts "not NaN"), positive sizes (it asserts them for matched
+    boxes: refused always), finite non-zero quaternions."""
+    checks = (
+        ("translation", ~np.isfinite(translation[rows]).all(axis=1), "not finite (the devkit refuses NaN)"),
+        ("size", ~(np.isfinite(size[rows]) & (size[rows] > 0)).all(axis=1), "not positive and finite"),
+        ("rotation", ~(np.isfinite(rotation[rows]).all(axis=1) & (np.abs(rotation[rows]).sum(axis=1) > 0)),
+         "not a finite non-zero quaternion"),
+    )
+    for field, bad, why in checks:
+        idx = np.flatnonzero(bad)
+        if idx.size:
+            raise DatasetError(f"{path}: record {tokens[rows[idx[0]]]!r}: field {field!r}: {why} "
+                               f"({idx.size} such evaluated annotation(s))")
+
+
+def load_gt(dataroot: str | Path, version: str | None, split: str | Path | Sequence[str] | None, *,
+            cameras: bool = True, strict: bool = False) -> GroundTruth:
     """Load the tables of ``DATAROOT/VERSION`` and return the ground truth of ``split``.
 
     The tables other than ``sample_annotation`` are loaded (and validated) by
     :class:`~depthlabels.data.NuScenesTables`; ``sample_annotation`` is decoded chunk by chunk
-    straight into columns, so no per-annotation Python object outlives its chunk.
+    straight into columns, so no per-annotation Python object outlives its chunk. ``version``
+    None: the one table folder under ``dataroot``; ``strict``: see :func:`gt_from_tables`.
     """
     from ..data.nuscenes import NuScenesTables
 
     with gc_paused():
         tables = NuScenesTables(dataroot, version, tables=EVAL_TABLES)
-        return gt_from_tables(tables, split, cameras=cameras)
+        return gt_from_tables(tables, split, cameras=cameras, strict=strict)
