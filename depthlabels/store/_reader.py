@@ -339,7 +339,10 @@ class TargetStore:
         return i
 
     def _fail(self, i: int, name: str, exc: Exception) -> StoreError:
-        return StoreError(f"{self.path}: sample {self.sample_tokens[i]!r} (index {i}), array {name!r}: {exc}; {_REPAIR}")
+        """The StoreError of a damaged read; its ``problem`` attribute is the array and the reason alone."""
+        err = StoreError(f"{self.path}: sample {self.sample_tokens[i]!r} (index {i}), array {name!r}: {exc}; {_REPAIR}")
+        err.problem = f"array {name!r}: {exc}"
+        return err
 
     def _inner(self, layout: ArrayLayout, shard: int, k: int, shape: tuple[int, ...]) -> np.ndarray:
         """Inner chunk ``k`` of a shard, verified; retried once on a fresh open (a repair may have replaced it)."""
@@ -518,7 +521,7 @@ class TargetStore:
                 try:
                     read(i)
                 except StoreError as exc:
-                    damaged.setdefault(i, []).append(str(exc).split(": ", 1)[-1].split("; rerun")[0])
+                    damaged.setdefault(i, []).append(getattr(exc, "problem", str(exc)))
         return damaged
 
 
