@@ -62,6 +62,20 @@ def test_no_kernel_outside_the_kernels(name):
     assert all(module.split(".")[0] != "numba" for level, module in _imports(PACKAGE / f"{name}.py") if level == 0)
 
 
+def test_no_compiled_code_outside_the_kernels():
+    """All numba code of the package (core and eval alike) lives in ``_kernels``: no module
+    elsewhere imports numba or the ``kernel`` decorator (so the all-sources cache stamp covers
+    every kernel a kernel can call)."""
+    offenders = []
+    for path in PACKAGE.rglob("*.py"):
+        if KERNELS in path.parents:
+            continue
+        for level, module in _imports(path):
+            if (level == 0 and module.split(".")[0] == "numba") or module.endswith("_kernels.jit"):
+                offenders.append(f"{path.relative_to(PACKAGE)}: {'.' * level}{module}")
+    assert not offenders, offenders
+
+
 def test_every_kernel_uses_the_kernel_decorator():
     for path in KERNELS.glob("*.py"):
         assert "numba.njit(" not in path.read_text() or path.name == "jit.py", path.name

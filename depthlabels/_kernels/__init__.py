@@ -1,7 +1,8 @@
-"""Every numba kernel of the core, in one private subpackage that imports nothing of depthlabels.
+"""Every numba kernel of the package, in one private subpackage that imports nothing of depthlabels.
 
-Layout (the wrappers in ``boxes``, ``raster``, ``discretize`` and ``targets`` import these; a kernel
-module imports only ``constants`` and ``jit`` of this subpackage, never the reverse):
+Layout (the wrappers in ``boxes``, ``raster``, ``discretize``, ``targets``, ``eval.matching`` and
+``eval.rays`` import these; a kernel module imports only ``constants`` and ``jit`` of this
+subpackage, never the reverse):
 
 ``constants``   numpy-only layout and codes: ``CORNER_SIGNS``, ``BOX_EDGES``, ``RULE_CODE``,
                 ``PIXEL_CODE``, ``MODE_CODE`` (importing it does not import numba)
@@ -10,6 +11,8 @@ module imports only ``constants`` and ``jit`` of this subpackage, never the reve
 ``raster``      cell ranges, the sort-and-paint step, LiDAR depth, points in boxes
 ``discretize``  LID / UD / SID indices and targets
 ``targets``     the fused per-sample kernel (boxes → raster → bins)
+``matching``    the evaluation's greedy matching, pair errors and quaternion headings (devkit rounding)
+``rays``        the evaluation's depth-ray false positives
 
 Importing this package imports no numba; import a kernel module to compile.
 """

@@ -5,8 +5,8 @@ compiled against a callee in another file carries the callee's machine code in i
 after an edit of the callee the caller's stale code is still loaded. Here every kernel's cache
 is stamped with a hash of *all* kernel sources (every ``*.py`` of this subpackage) and of the
 kernel's own file: an edit of any kernel invalidates every kernel's cache, and each recompiles
-on its next call. (A kernel outside this subpackage, e.g. in ``eval/``, may call kernels of its
-own file and of this subpackage.)
+on its next call. Every kernel of the package lives here, so no kernel calls one outside
+the hash.
 
 The cache directory is the first usable one of: ``NUMBA_CACHE_DIR`` (when set), the
 subpackage's ``__pycache__``, numba's user-wide cache directory (under ``$HOME`` /

@@ -1,4 +1,4 @@
-"""Greedy centre-distance matching and per-match TP errors, as numba kernels.
+"""Greedy centre-distance matching and per-match TP errors (kernels in ``_kernels.matching``).
 
 The devkit's ``accumulate``: predictions of one class are visited in descending
 ``(score, flat index)`` order (``sorted((score, i))[::-1]``: among equal scores the *later*
@@ -16,98 +16,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba.core import types
-from numba.extending import intrinsic
 
-from .._kernels.jit import kernel
+from .._kernels.matching import greedy_match_kernel, heading_kernel, pair_errors_kernel
 from ..errors import ConfigError
 
 __all__ = ["sort_order", "greedy_match", "pair_errors", "distance_xy", "quaternion_yaw", "load_kernels"]
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """Fused multiply-add ``a * b + c`` with one rounding (LLVM ``llvm.fma.f64``)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        return builder.fma(*args)
-
-    return sig, codegen
-
-
-@kernel(inline="always")
-def _norm2(dx: float, dy: float) -> float:
-    return math.sqrt(_fma(dy, dy, dx * dx))
-
-
-@kernel()
-def _greedy_match_kernel(order, pred_sample, pred_xy, gt_ptr, gt_xy, thresholds):
-    n_th = thresholds.shape[0]
-    n_pred = order.shape[0]
-    match = np.full((n_th, n_pred), -1, dtype=np.int64)
-    taken = np.zeros((n_th, gt_xy.shape[0]), dtype=np.bool_)
-    for t in range(n_th):
-        threshold = thresholds[t]
-        for k in range(n_pred):
-            p = order[k]
-            s = pred_sample[p]
-            best = np.inf
-            best_g = -1
-            for g in range(gt_ptr[s], gt_ptr[s + 1]):
-                if taken[t, g]:
-                    continue
-                d = _norm2(pred_xy[p, 0] - gt_xy[g, 0], pred_xy[p, 1] - gt_xy[g, 1])
-                if d < best:
-                    best = d
-                    best_g = g
-            if best < threshold:
-                taken[t, best_g] = True
-                match[t, k] = best_g
-    return match
-
-
-@kernel()
-def _pair_errors_kernel(pred_xy, gt_xy, pred_vel, gt_vel, pred_wlh, gt_wlh, pred_yaw, gt_yaw, period):
-    n = pred_xy.shape[0]
-    trans = np.empty(n)
-    vel = np.empty(n)
-    scale = np.empty(n)
-    orient = np.empty(n)
-    for i in range(n):
-        trans[i] = _norm2(pred_xy[i, 0] - gt_xy[i, 0], pred_xy[i, 1] - gt_xy[i, 1])
-        vel[i] = _norm2(pred_vel[i, 0] - gt_vel[i, 0], pred_vel[i, 1] - gt_vel[i, 1])
-        vol_gt = gt_wlh[i, 0] * gt_wlh[i, 1] * gt_wlh[i, 2]
-        vol_pred = pred_wlh[i, 0] * pred_wlh[i, 1] * pred_wlh[i, 2]
-        inter = min(gt_wlh[i, 0], pred_wlh[i, 0]) * min(gt_wlh[i, 1], pred_wlh[i, 1]) \
-            * min(gt_wlh[i, 2], pred_wlh[i, 2])
-        scale[i] = 1.0 - inter / (vol_gt + vol_pred - inter)
-        diff = (gt_yaw[i] - pred_yaw[i] + period / 2) % period - period / 2
-        if diff > math.pi:
-            diff = diff - 2 * math.pi
-        orient[i] = abs(diff)
-    return trans, vel, scale, orient
-
-
-@kernel()
-def _heading_kernel(q):
-    """The rotated +x axis ``(x, y)`` of each quaternion, rounded as the devkit computes it."""
-    n = q.shape[0]
-    out = np.empty((n, 2))
-    for i in range(n):
-        a, b, c, d = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
-        # pyquaternion's _normalise: np.dot(q, q) (BLAS ddot: a sequential FMA chain), then
-        # q / sqrt(.) unless within 1e-14 of 1 or zero (a zero quaternion stays zero)
-        squares = _fma(d, d, _fma(c, c, _fma(b, b, a * a)))
-        if not abs(1.0 - squares) < 1e-14:
-            norm = math.sqrt(squares)
-            if norm > 0:
-                a, b, c, d = a / norm, b / norm, c / norm, d / norm
-        # column 0 of (Q @ Qbar^T)[1:, 1:] (BLAS dgemm: over k in order, FMA); "+ 0.0" as the
-        # devkit's dgemv with [1, 0, 0] turns -0.0 into +0.0
-        out[i, 0] = _fma(c, -c, _fma(-d, d, _fma(a, a, b * b))) + 0.0
-        out[i, 1] = _fma(-b, -c, _fma(a, d, _fma(d, a, c * b))) + 0.0
-    return out
 
 
 def quaternion_yaw(rotation: np.ndarray) -> np.ndarray:
@@ -129,7 +42,7 @@ def quaternion_yaw(rotation: np.ndarray) -> np.ndarray:
     q = np.ascontiguousarray(rotation, dtype=np.float64)
     if q.ndim != 2 or q.shape[1] != 4:
         raise ConfigError(f"quaternion_yaw: rotation: expected shape (N, 4) as (w, x, y, z), got {q.shape}")
-    heading = _heading_kernel(q)
+    heading = heading_kernel(q)
     return np.arctan2(heading[:, 1], heading[:, 0])
 
 
@@ -137,10 +50,10 @@ def load_kernels() -> None:
     """Load (or compile) the kernels now, with tiny inputs: the first call of a cached numba
     kernel in a process costs ~0.3 s, which then does not land inside a timed evaluation."""
     one = np.zeros((1, 2))
-    _greedy_match_kernel(np.zeros(1, np.int64), np.zeros(1, np.int64), one, np.array([0, 1], np.int64), one,
+    greedy_match_kernel(np.zeros(1, np.int64), np.zeros(1, np.int64), one, np.array([0, 1], np.int64), one,
                          np.ones(1))
-    _pair_errors_kernel(one, one, one, one, np.ones((1, 3)), np.ones((1, 3)), np.zeros(1), np.zeros(1), 1.0)
-    _heading_kernel(np.ones((1, 4)))
+    pair_errors_kernel(one, one, one, one, np.ones((1, 3)), np.ones((1, 3)), np.zeros(1), np.zeros(1), 1.0)
+    heading_kernel(np.ones((1, 4)))
 
 
 def sort_order(score: np.ndarray) -> np.ndarray:
@@ -171,7 +84,7 @@ def distance_xy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.ascontiguousarray(b[:, :2])
     zero = np.zeros(a.shape[0])
     ones = np.ones((a.shape[0], 3))
-    return _pair_errors_kernel(a, b, a, a, ones, ones, zero, zero, 2 * math.pi)[0]
+    return pair_errors_kernel(a, b, a, a, ones, ones, zero, zero, 2 * math.pi)[0]
 
 
 def greedy_match(order: np.ndarray, pred_sample: np.ndarray, pred_xy: np.ndarray, gt_ptr: np.ndarray,
@@ -211,7 +124,7 @@ def greedy_match(order: np.ndarray, pred_sample: np.ndarray, pred_xy: np.ndarray
         raise ConfigError("greedy_match: a pred_sample index is outside gt_ptr")
     if gt_ptr.size == 0 or gt_ptr[-1] != gt_xy.shape[0]:
         raise ConfigError("greedy_match: gt_ptr must end at len(gt_xy)")
-    return _greedy_match_kernel(order, pred_sample, pred_xy, gt_ptr, gt_xy, ths)
+    return greedy_match_kernel(order, pred_sample, pred_xy, gt_ptr, gt_xy, ths)
 
 
 def pair_errors(pred_xy, gt_xy, pred_vel, gt_vel, pred_wlh, gt_wlh, pred_yaw, gt_yaw, period: float):
@@ -246,5 +159,5 @@ def pair_errors(pred_xy, gt_xy, pred_vel, gt_vel, pred_wlh, gt_wlh, pred_yaw, gt
     if isinstance(period, bool) or not isinstance(period, (int, float, np.floating)) or not period > 0:
         raise ConfigError(f"pair_errors: period: expected a positive angle (rad), got {period!r}")
     c = {name: np.ascontiguousarray(value, dtype=np.float64) for name, (value, _) in arrays.items()}
-    return _pair_errors_kernel(c["pred_xy"], c["gt_xy"], c["pred_vel"], c["gt_vel"], c["pred_wlh"], c["gt_wlh"],
+    return pair_errors_kernel(c["pred_xy"], c["gt_xy"], c["pred_vel"], c["gt_vel"], c["pred_wlh"], c["gt_wlh"],
                                c["pred_yaw"], c["gt_yaw"], float(period))

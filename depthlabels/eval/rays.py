@@ -23,44 +23,12 @@ import math
 
 import numpy as np
 
-from .._kernels.jit import kernel
+from .._kernels.rays import ray_kernel
 from ..errors import ConfigError
 from ..data.categories import DETECTION_CLASSES
 from .driver import EvalResult
 
 __all__ = ["ray_analysis", "ray_false_positives"]
-
-
-@kernel()
-def _ray_kernel(fp_xyz, fp_sample, gt_ptr, gt_xyz, gt_origin, use_3d, cos_tol, min_range_diff):
-    n = fp_xyz.shape[0]
-    best_gt = np.full(n, -1, dtype=np.int64)
-    best_angle = np.full(n, np.inf)
-    dims = 3 if use_3d else 2
-    for i in range(n):
-        s = fp_sample[i]
-        for g in range(gt_ptr[s], gt_ptr[s + 1]):
-            uu = 0.0
-            vv = 0.0
-            uv = 0.0
-            for k in range(dims):
-                u = gt_xyz[g, k] - gt_origin[g, k]
-                v = fp_xyz[i, k] - gt_origin[g, k]
-                uu += u * u
-                vv += v * v
-                uv += u * v
-            if uu <= 0.0 or vv <= 0.0:
-                continue
-            ru = math.sqrt(uu)
-            rv = math.sqrt(vv)
-            cos_a = uv / (ru * rv)
-            if cos_a < cos_tol or abs(rv - ru) < min_range_diff:
-                continue
-            angle = math.acos(min(1.0, cos_a))
-            if angle < best_angle[i]:
-                best_angle[i] = angle
-                best_gt[i] = g
-    return best_gt, best_angle
 
 
 def _gt_origins(result: EvalResult, gt_rows: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -116,7 +84,7 @@ def ray_false_positives(result: EvalResult, class_name: str, *, angle_tol_deg: f
     n_samples = len(result.ground_truth.sample_tokens)
     ptr = np.searchsorted(result.gt.sample[gi], np.arange(n_samples + 1), side="left").astype(np.int64)
     origins, use_3d = _gt_origins(result, gi)
-    local, angle = _ray_kernel(
+    local, angle = ray_kernel(
         np.ascontiguousarray(result.preds.translation[fp_rows]), np.ascontiguousarray(result.pred_sample[fp_rows]),
         ptr, np.ascontiguousarray(result.gt.translation[gi]), np.ascontiguousarray(origins), use_3d,
         math.cos(math.radians(angle_tol_deg)), threshold)

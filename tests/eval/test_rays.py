@@ -71,7 +71,7 @@ def test_camera_centre_gives_3d_rays():
 def test_ray_kernel_equals_reference(use_3d):
     import numpy as np
 
-    from depthlabels.eval.rays import _ray_kernel
+    from depthlabels._kernels.rays import ray_kernel
 
     rng = np.random.default_rng(4)
     n_samples, n_gt, n_fp = 4, 30, 200
@@ -84,7 +84,7 @@ def test_ray_kernel_equals_reference(use_3d):
     fp_xyz = origin[pick] + (gt_xyz[pick] - origin[pick]) * scale + rng.normal(0, 0.2, (n_fp, 3))
     ptr = np.searchsorted(gt_sample, np.arange(n_samples + 1))
     tol, th = math.radians(1.5), 2.0
-    got, got_angle = _ray_kernel(fp_xyz, fp_sample, ptr, gt_xyz, origin, use_3d, math.cos(tol), th)
+    got, got_angle = ray_kernel(fp_xyz, fp_sample, ptr, gt_xyz, origin, use_3d, math.cos(tol), th)
     d = 3 if use_3d else 2
     for i in range(n_fp):
         best, best_g = math.inf, -1

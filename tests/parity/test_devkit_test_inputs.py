@@ -14,7 +14,8 @@ from depthlabels.eval import evaluate, load_gt
 from depthlabels.eval.config import DetectionConfig, load_config
 from depthlabels.eval.containers import EvalBoxes
 from depthlabels.eval.driver import match_classes
-from depthlabels.eval.matching import _heading_kernel, quaternion_yaw
+from depthlabels._kernels.matching import heading_kernel
+from depthlabels.eval.matching import quaternion_yaw
 from depthlabels.eval.metrics import summarize
 from depthlabels.eval.oddities import EvalInputWarning
 from tests._devkit import run_devkit
@@ -63,7 +64,7 @@ def test_quaternion_axis_rounds_as_the_devkit():
     doc = run_devkit("devkit_test_inputs.py", "headings", "7", "3000")
     q = np.array(doc["q"])
     axis = np.array(doc["axis"])
-    ours = _heading_kernel(np.ascontiguousarray(q))
+    ours = heading_kernel(np.ascontiguousarray(q))
     assert np.array_equal(ours, axis[:, :2])
     assert quaternion_yaw(q[[-3]])[0] == 0.0  # a zero quaternion: yaw 0, as the devkit computes
     np.testing.assert_allclose(quaternion_yaw(q), doc["yaw"], rtol=0, atol=1e-15)
