@@ -8,6 +8,7 @@ they never run). Modules are named as installed: ``cli/`` is ``depthlabels.cli``
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -167,3 +168,20 @@ def test_nothing_imports_the_cli(graph):
     for module, targets in graph.items():
         if not _within(module, "depthlabels.cli") and module != "depthlabels.__main__":
             assert not any(_within(t, "depthlabels.cli") for t in targets), module
+
+
+def test_the_architecture_page_names_every_module():
+    """docs/architecture.md's layout table names every top-level module and subpackage, and
+    every module it names in `backticks` exists (so the page follows a move)."""
+    text = (REPO / "docs" / "architecture.md").read_text()
+    package = ROOTS["depthlabels"]
+    rooms = {p.name for p in package.glob("*.py")} | {p.name + "/" for p in package.iterdir()
+                                                      if (p / "__init__.py").is_file()}
+    unnamed = sorted(r for r in rooms - {"_version.py", "__init__.py"} if f"`{r}" not in text
+                     and f"`depthlabels/{r}" not in text)
+    assert not unnamed, f"docs/architecture.md does not name {unnamed}"
+    named = set(re.findall(r"`((?:[a-z_]+/)*[a-z_]+\.py)`", text))  # relative to its row's folder
+    files = {p.relative_to(REPO).as_posix() for folder in ("depthlabels", "cli", "tests")
+             for p in (REPO / folder).rglob("*.py")}
+    missing = sorted(n for n in named if not any(f == n or f.endswith("/" + n) for f in files))
+    assert not missing, f"docs/architecture.md names modules that do not exist: {missing}"
