@@ -50,9 +50,10 @@ def parse_workers(ctx, param, value: str) -> int | str:
               help="Samples per shard, the unit of writing and resuming [default: 1024, docs/formats.md].")
 @click.option("--overwrite", is_flag=True, help="Replace an existing store made with another configuration.")
 @click.option("--force-unlock", is_flag=True, help="Break the store's writer lock whoever holds it.")
+@click.option("--strict", is_flag=True, help="Split scenes absent from the tables are an error, not a warning.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar and no summary line.")
 def precompute(dataroot, version, split, info, out, preset, stride, output_size, image_size, kinds, no_maps, workers,
-               dask_scheduler, shard_size, overwrite, force_unlock, quiet) -> None:
+               dask_scheduler, shard_size, overwrite, force_unlock, strict, quiet) -> None:
     """Precompute object-wise depth targets for every sample of a split into a zarr store.
 
     The LiDAR target kinds also store the points projected into each camera. A rerun resumes
@@ -74,7 +75,8 @@ def precompute(dataroot, version, split, info, out, preset, stride, output_size,
     try:
         summary = run(dataroot, version, out, split=split, config=config, image_size=image_size, targets=kinds,
                       maps=not no_maps, workers=workers, dask_scheduler=dask_scheduler, overwrite=overwrite,
-                      force_unlock=force_unlock, shard_size=shard_size, info=info, progress=bar)
+                      force_unlock=force_unlock, shard_size=shard_size, info=info, strict=strict,
+                      warn=lambda message: click.echo(f"warning: {message}", err=True), progress=bar)
     finally:
         signal.signal(signal.SIGTERM, previous)
         if bar is not None:

@@ -341,6 +341,8 @@ def precompute(
     force_unlock: bool = False,
     shard_size: int | None = None,
     info: str | Path | None = None,
+    strict: bool = False,
+    warn: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> PrecomputeSummary:
     """Fill (or resume, or repair) a target store for every sample of a dataset split.
@@ -383,6 +385,11 @@ def precompute(
     shard_size : int, optional
         Samples per shard (default :data:`~depthlabels.store.DEFAULT_SHARD_SIZE`, at most N); the
         unit of writing, resuming and repairing.
+    strict : bool
+        Scenes of ``split`` absent from the tables are an error (``DatasetError``) instead of a
+        warning; by default the present scenes are used, as mmdet3d's converter does.
+    warn : callable(str), optional
+        Receives that warning (one line); default: the ``depthlabels.data.splits`` log.
     progress : callable(finished, todo), optional
         Called with the samples this run has finished so far and the samples it has to do:
         once before the first work unit (``finished = 0``), then after each.
@@ -440,7 +447,7 @@ def precompute(
         tables = None
     else:
         tables = NuScenesTables(dataroot, version)
-        tokens = tables.sample_tokens(split)
+        tokens = tables.sample_tokens(split, strict=strict, warn=warn)
         if not tokens:
             raise DatasetError(f"{tables.table_root}: split {split!r} has no samples")
         job = PrecomputeJob(dataroot=str(dataroot), version=str(version), store=str(out), config=config,

@@ -230,3 +230,23 @@ def test_precompute_from_an_info_pkl(tmp_path):
     assert SUMMARY.match(ok.output.strip()) and dl.open_targets(out).done.all()
     both = invoke("precompute", "--dataroot", root, "--info", pkl, "--split", "val", "--out", tmp_path / "x.zarr")
     assert both.exit_code == 2 and "no --version / --split" in both.output and not (tmp_path / "x.zarr").exists()
+
+
+def test_absent_split_scenes_warn_once_and_strict_refuses(tmp_path):
+    """A partial copy of a split: precompute warns in one line and stores the present scenes; --strict exits 2."""
+    from depthlabels.data.synth import synthetic_tables, write_tables
+
+    ds = synthetic_tables(2, 3, 4, "v1.0-mini", boxes_per_sample=4, sweeps=0)  # mini_val names 2 scenes
+    write_tables(tmp_path / "d", ds)
+    args = ["precompute", "--dataroot", tmp_path / "d", "--version", "v1.0-mini", "--split", "mini_val",
+            "--stride", "16", "--quiet"]
+    result = CliRunner().invoke(cli, [str(a) for a in [*args, "--out", tmp_path / "a.zarr"]])
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.stderr.splitlines() if line.startswith("warning: ")]
+    assert len(lines) == 1 and "absent" in lines[0] and "1 of 2" in lines[0], result.stderr
+    store = dl.open_targets(tmp_path / "a.zarr")
+    assert len(store) == 3  # the one present scene's samples
+
+    result = CliRunner().invoke(cli, [str(a) for a in [*args, "--strict", "--out", tmp_path / "b.zarr"]])
+    assert result.exit_code == 2 and result.stderr.startswith("error: ") and "strict" in result.stderr, result.output
+    assert not (tmp_path / "b.zarr").exists()
