@@ -7,7 +7,7 @@ BEV policy (random resize / crop / flip, rotation / scale / flip), object target
 
 * anchor: format 1's dense-map read, ``open_targets(store)[i]`` of a store ``precompute`` made
   for the same samples (targets of one fixed frame, no augmentation);
-* ``OnlineTargetsDataset(images=False)`` through a ``DataLoader`` (batch 8), ``num_workers`` 0 and 2,
+* ``OnlineTargetsDataset(images=False)`` through a ``DataLoader`` (``--batch-size``, default 8), ``num_workers`` 0 and 2,
   over one epoch of ``--items`` samples (the source's samples repeated; worker start-up is outside
   the timing): samples/s in all and per worker process (goal: >= 5,000 samples/s per process);
 * with images (JPEG decoding + the warp, ``num_workers=0``): samples/s, and the share of the time
@@ -41,7 +41,7 @@ def _dataset(out: Path, scenes: int, samples: int) -> Path:
     return root
 
 
-def _loader_rate(data, items: int, workers: int) -> tuple[float, float]:
+def _loader_rate(data, items: int, workers: int, batch_size: int) -> tuple[float, float]:
     """Samples/s of a DataLoader over ``data`` for ``items`` samples (epochs as needed, set_epoch each):
     per wall-clock second, and per CPU second of this process (the latter only means something
     with ``workers=0``, where this process does all the work; it is less disturbed by other load)."""
@@ -49,7 +49,7 @@ def _loader_rate(data, items: int, workers: int) -> tuple[float, float]:
 
     from depthlabels.model import collate_targets
 
-    loader = torch.utils.data.DataLoader(data, batch_size=8, shuffle=True, num_workers=workers,
+    loader = torch.utils.data.DataLoader(data, batch_size=batch_size, shuffle=True, num_workers=workers,
                                          collate_fn=collate_targets, generator=torch.Generator().manual_seed(0))
     next(iter(loader))  # workers started, caches warm: outside the timing
     seen, epoch = 0, 0
@@ -110,6 +110,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=40)
     parser.add_argument("--items", type=int, default=3000, help="samples per DataLoader measurement")
     parser.add_argument("--image-items", type=int, default=60, help="samples of the with-images measurement")
+    parser.add_argument("--batch-size", type=int, default=8)
     args = parser.parse_args()
 
     import torch
@@ -138,10 +139,10 @@ def main() -> None:
     epoch_source = DatasetSource(source.samples * -(-args.items // len(source)), where=source.where)
     data = OnlineTargetsDataset(epoch_source, online, images=False)
     for workers in (0, 2):
-        rate, cpu_rate = _loader_rate(data, args.items, workers)
+        rate, cpu_rate = _loader_rate(data, args.items, workers, args.batch_size)
         per_process = rate / max(workers, 1)
         cpu = f"; {cpu_rate:.0f} per CPU second" if workers == 0 else ""
-        print(f"online targets, random aug, num_workers={workers}      {rate:9.0f} samples/s "
+        print(f"online targets, random aug, num_workers={workers}, batch {args.batch_size} {rate:9.0f} samples/s "
               f"({per_process:.0f} per process{cpu}; x{rate / anchor:.1f} the store read; goal >= 5000 per process)")
     with_images = OnlineTargetsDataset(source, online, images=True)
     rate, share = _targets_share(with_images, args.image_items)
