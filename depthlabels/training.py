@@ -8,7 +8,8 @@ makes them online:
 
 * a source: :class:`DatasetSource` — a dataset's samples through the data readers (nuScenes tables
   or an mmdet3d / BEVDet / PETR info pkl), held in memory as
-  :class:`~depthlabels.data.SampleInfo` (cameras, GT boxes, LiDAR file);
+  :class:`~depthlabels.data.SampleInfo` (cameras, GT boxes, LiDAR file); or :class:`StoreSource` —
+  a format-2 target store's per-sample geometry (object targets; no tables needed);
 * :class:`OnlineTargets` — draws the augmentation of (seed, epoch, sample) (an
   :class:`~depthlabels.augment.ImageAugConfig` per camera frame, a
   :class:`~depthlabels.augment.BEVAugConfig` for the LiDAR frame) and makes the targets:
@@ -38,7 +39,7 @@ from .errors import ConfigError, DatasetError
 from .frame import CameraFrame
 from .targets import DepthTargets, object_depth_targets, parse_targets
 
-__all__ = ["DatasetSource", "Augmentation", "AugmentedSample", "OnlineTargets", "DepthTargetsTransform"]
+__all__ = ["DatasetSource", "StoreSource", "Augmentation", "AugmentedSample", "OnlineTargets", "DepthTargetsTransform"]
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +95,40 @@ class DatasetSource:
         if not sample.lidar.filename:
             raise DatasetError(f"{self.where}: sample {sample.token!r} has no LiDAR file")
         return load_points(sample.lidar.filename)
+
+
+class StoreSource:
+    """The samples of a target store (format 2) through their stored geometry: no tables needed.
+
+    ``source[i]`` is ``store.geometry(i)`` (:class:`~depthlabels.store.SampleGeometry`: source-frame
+    ``lidar2img``, image sizes, GT boxes and their filter fields), for the store's done samples in
+    store order. Object targets only: the store keeps LiDAR points projected into the source images,
+    not in 3D, and images are not in the store (use :class:`DatasetSource` for LiDAR kinds or images).
+
+    Parameters
+    ----------
+    store : str, Path or TargetStore
+    """
+
+    def __init__(self, store: Any) -> None:
+        from .store import TargetStore, open_targets
+
+        self.store = store if isinstance(store, TargetStore) else open_targets(store)
+        self.indices = np.flatnonzero(self.store.done)
+        self.where = str(self.store.path)
+
+    def __len__(self) -> int:
+        return int(self.indices.size)
+
+    def __getitem__(self, index: int) -> Any:
+        return self.store.geometry(int(self.indices[index]))
+
+    def points(self, index: int) -> np.ndarray:
+        """Not available: the store's points are projected (``TargetStore.lidar_points``), not 3D."""
+        from .errors import StoreError
+
+        raise StoreError(f"{self.where}: a store source makes object targets only (its LiDAR points are "
+                         "projected into the source images, not kept in 3D); use a DatasetSource for LiDAR kinds")
 
 
 # -- one sample's augmentation and targets ------------------------------------------------------------
@@ -169,9 +204,14 @@ class _SampleArrays:
 
     @classmethod
     def of(cls, sample: Any) -> _SampleArrays:
-        gt = sample.gt
+        """From a reader's SampleInfo or a store's SampleGeometry (``TargetStore.geometry``)."""
+        gt = getattr(sample, "gt", sample)  # SampleGeometry carries the box arrays itself
         known = bool(np.all(gt.num_lidar_pts >= 0) and np.all(gt.num_radar_pts >= 0))
-        return cls(sample.lidar2img, tuple(c.image_size for c in sample.cameras), gt.boxes, gt.detection_name,
+        if hasattr(sample, "cameras"):
+            sizes, names = tuple(c.image_size for c in sample.cameras), gt.detection_name
+        else:
+            sizes, names = tuple((int(h), int(w)) for h, w in sample.image_sizes), gt.names
+        return cls(np.asarray(sample.lidar2img, dtype=np.float64), sizes, gt.boxes, names,
                    gt.num_points if known else None, gt.visibility)
 
 

@@ -175,3 +175,36 @@ def test_transform_registers_with_an_importable_registry(monkeypatch):
     monkeypatch.setitem(sys.modules, "mmengine.registry", fake)
     training._register_with_mmdet3d()
     assert registered == {"DepthTargetsTransform": DepthTargetsTransform}
+
+
+@pytest.fixture(scope="module")
+def synthetic_store(tmp_path_factory):
+    from depthlabels.data.synth import write_synthetic_dataset
+    from depthlabels.precompute import precompute
+
+    base = tmp_path_factory.mktemp("online_store")
+    root = write_synthetic_dataset(base / "root", scenes=1, samples=3, seed=2, sweeps=0, results=False)
+    precompute(root, "v1.0-mini", base / "s.zarr", config=dl.DepthConfig(stride=16), image_size=(90, 176),
+               split="all")
+    return root, base / "s.zarr"
+
+
+def test_store_source_gives_the_readers_targets(synthetic_store):
+    """A store's geometry stands in for the tables: without augmentation it remakes the stored maps,
+    with random augmentation it gives what the tables source gives."""
+    from depthlabels.store import open_targets
+    from depthlabels.training import StoreSource
+
+    root, path = synthetic_store
+    store = open_targets(path)
+    source = StoreSource(store)
+    tables = DatasetSource.from_tables(root, "v1.0-mini", min_points=None)
+    assert len(source) == len(tables) == 3
+    fixed = OnlineTargets(store.config, image_size=store.image_size)
+    online = OnlineTargets(store.config, POLICY, BEVAugConfig.preset("bevdet"), seed=5)
+    for i in range(3):
+        assert source[i].token == tables[i].token
+        np.testing.assert_array_equal(fixed(source[i], i).targets.bins, store[i]["bins"])
+        np.testing.assert_array_equal(online(source[i], i).targets.bins, online(tables[i], i).targets.bins)
+    with pytest.raises(dl.StoreError, match="object targets only"):
+        source.points(0)

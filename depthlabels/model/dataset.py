@@ -145,8 +145,8 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
 
     Parameters
     ----------
-    source : depthlabels.training.DatasetSource
-        The samples (tables or an info pkl, through the data readers).
+    source : depthlabels.training.DatasetSource or StoreSource
+        The samples (tables or an info pkl, through the data readers; or a store's geometry).
     targets : depthlabels.training.OnlineTargets
         Policies, target config and kinds (LiDAR kinds read each sample's LiDAR file).
     images : bool
@@ -180,8 +180,13 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
     ) -> None:
         from ..training import OnlineTargets
 
+        from ..training import StoreSource
+
         if not isinstance(targets, OnlineTargets):
             raise ConfigError(f"OnlineTargetsDataset: targets must be an OnlineTargets, got {type(targets).__name__}")
+        if images and isinstance(source, StoreSource):
+            raise ConfigError("OnlineTargetsDataset: a StoreSource holds no images; pass images=False "
+                              "(or a DatasetSource of the dataroot)")
         self.source = source
         self.targets = targets
         self.images = bool(images)
