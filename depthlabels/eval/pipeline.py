@@ -6,7 +6,7 @@ import dataclasses
 import json
 import multiprocessing
 import os
-import warnings as warnings_module
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
@@ -118,13 +118,16 @@ class _Outcome:
 
 
 def _can_fork() -> bool:
-    return "fork" in multiprocessing.get_all_start_methods() and (os.cpu_count() or 1) > 1
+    """Whether two more processes can run beside this one: fork exists and this process may use
+    more than one core (its affinity, not the machine's count)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return "fork" in multiprocessing.get_all_start_methods() and cores > 1
 
 
 def _child(conn, compute) -> None:
     try:
-        with warnings_module.catch_warnings(record=True) as caught:
-            warnings_module.simplefilter("always")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             value = compute()
         conn.send(("ok", value, [(str(w.message), w.category) for w in caught]))
     except DepthLabelsError as exc:
@@ -162,7 +165,7 @@ def _forked(compute):
         if status == "crash":
             return compute()
         for message, category in caught:
-            warnings_module.warn(message, category, stacklevel=3)
+            warnings.warn(message, category, stacklevel=3)
         return value
 
     return wait
@@ -213,11 +216,11 @@ def run_evaluation(
                                        subset=subset, strict=strict, split=lambda gt: split)
     files = list(write_report(result, out).values())
     texts = [format_summary(result.summary)]
-    warnings: list[str] = []
+    convention_warnings: list[str] = []
     if convention_check:
         from .conventions import check_conventions
 
-        warnings = check_conventions(result)
+        convention_warnings = check_conventions(result)
     distance = rays = None
     if distance_bins is not None:
         from .distance import evaluate_by_distance
@@ -239,5 +242,5 @@ def run_evaluation(
         from .plots import write_plots
 
         files.extend(write_plots(result, Path(out) / "plots"))
-    return RunOutput(result=result, text="\n\n".join(texts), warnings=warnings, files=files,
+    return RunOutput(result=result, text="\n\n".join(texts), warnings=convention_warnings, files=files,
                      rays=rays, distance=distance)
