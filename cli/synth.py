@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from depthlabels.data.synth import VERSIONS
+
 
 @click.command("synth")
 @click.argument("out", type=click.Path(file_okay=False, writable=True))
@@ -12,7 +14,7 @@ import click
               help="Keyframes per scene (2 Hz).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed; the same arguments write the same bytes.")
-@click.option("--version", "version", type=click.Choice(["v1.0-mini", "v1.0-trainval"]), default="v1.0-mini",
+@click.option("--version", "version", type=click.Choice(sorted(VERSIONS)), default="v1.0-mini",
               show_default=True, help="Table version (folder OUT/VERSION); picks the official scene names.")
 @click.option("--val-scenes", type=click.IntRange(min=0), default=None,
               help="Number of val scenes [default: half, rounded up, at most the official val count].")

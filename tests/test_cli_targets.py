@@ -72,3 +72,11 @@ def test_targets_choices_come_from_the_library(mmdet3d_demo_dir, tmp_path):
     bad = CliRunner().invoke(cli, ["targets", "--info", str(pkl), "--targets", "objects,radar",
                                    "--out", str(tmp_path / "x.npz")])
     assert bad.exit_code == 2 and bad.output.startswith("error: targets: unknown kind(s) ['radar']"), bad.output
+
+
+def test_synth_version_choices_come_from_the_generator():
+    from depthlabels.cli.synth import synth
+    from depthlabels.data.synth import VERSIONS
+
+    option = next(p for p in synth.params if p.name == "version")
+    assert list(option.type.choices) == sorted(VERSIONS)
