@@ -3,7 +3,10 @@
 Every read verifies what it reads (the crc32c of each inner chunk and of each shard index,
 the decoded size): a missing, truncated or damaged file raises :class:`StoreError` naming the
 store, the sample and the array, never zeros. Shard files are read with one ``pread`` per
-inner chunk through a small per-process cache of open files and indexes.
+inner chunk through a small per-process cache of open files and indexes. :meth:`TargetStore.geometry`
+reads the small geometry arrays a whole shard at a time into a bounded per-process cache of
+decoded, verified arrays (``store._cache``: verification happens when a shard is decoded; see
+that module for what this means for damage done later).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 
 from ..config import DepthConfig
 from ..errors import SampleIndexError, StoreError
+from ._cache import DEFAULT_GEOMETRY_CACHE_BYTES, ShardCache, decode_shard, decoded_nbytes
 from ._layout import edited_attributes, read_attrs, read_done_shard, read_tokens, shard_key
 from ._shards import ChunkError, decode_chunk, read_index, read_inner
 from ._spec import BOX_COLUMNS, VISIBILITY_CODES, ArrayLayout, StoreSpec, array_layouts
@@ -201,8 +205,13 @@ class TargetStore:
     """Read access to a target store: ``store[token]`` / ``store[i]`` → dict of dense maps.
 
     Made by :func:`open_targets`. Random access is O(1): one ``pread`` per inner chunk, every
-    read verified. The object is picklable and reopens its files in each process (fork or
-    spawn), so it can be handed to DataLoader workers.
+    read verified. :meth:`geometry` reads whole shards of the small geometry arrays
+    (``sample_info``, ``cameras``, ``lidar_pose``, ``boxes3d``) once, verifies and decodes them,
+    and keeps them in a per-process cache of at most ``geometry_cache`` bytes (default 256 MiB,
+    enough for a trainval store's ~180 MB; 0 turns it off); later samples of a cached shard cost
+    a slice. The object is picklable and reopens its files in each process (fork or spawn), so
+    it can be handed to DataLoader workers; a forked worker keeps the parent's cached shards
+    (shared pages), a spawned one starts with an empty cache.
 
     Attributes
     ----------
@@ -212,8 +221,10 @@ class TargetStore:
         The store's group attributes.
     """
 
-    def __init__(self, path: str | Path, expect_config: DepthConfig | Mapping[str, Any] | str | None = None):
+    def __init__(self, path: str | Path, expect_config: DepthConfig | Mapping[str, Any] | str | None = None, *,
+                 geometry_cache: int = DEFAULT_GEOMETRY_CACHE_BYTES):
         self.path = Path(path)
+        self._cache = ShardCache(geometry_cache)
         self.spec, self.attrs, self._n = load_spec(self.path)
         self._layouts = array_layouts(self.spec)
         if expect_config is not None:
@@ -230,9 +241,11 @@ class TargetStore:
         self._aug: np.ndarray | None = None
 
     def __getstate__(self) -> dict[str, Any]:
-        return {"path": self.path, "spec": self.spec, "attrs": self.attrs, "_n": self._n, "_tokens": self._tokens}
+        return {"path": self.path, "spec": self.spec, "attrs": self.attrs, "_n": self._n, "_tokens": self._tokens,
+                "_cache_limit": self._cache.limit}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
+        self._cache = ShardCache(state.pop("_cache_limit"))
         self.__dict__.update(state)
         self._layouts = array_layouts(self.spec)
         self._index = None
@@ -360,15 +373,39 @@ class TargetStore:
                     raise
         raise AssertionError("unreachable")
 
-    def _sample_array(self, name: str, i: int) -> np.ndarray:
+    def _decoded(self, layout: ArrayLayout, shard: int):
+        """The cached decoded shard of an array (decoded now if it fits the cache), or None."""
+        key = (layout.name, shard)
+        found = self._cache.get(key)
+        if found is not None or self._cache.limit <= 0:
+            return found
+        path = self._paths.get(key)
+        if path is None:
+            path = self._paths[key] = shard_key(str(self.path), layout, shard)
+        try:
+            fd, index = self._files.get(path, layout.inner_per_shard(self.spec.shard_size))
+        except ChunkError:
+            self._files.drop(path)
+            return None  # the uncached read reports it (or finds a repaired file)
+        if not self._cache.fits(key, decoded_nbytes(index, layout)):
+            return None
+        found = decode_shard(fd, index, layout)
+        self._cache.add(key, found)
+        return found
+
+    def _sample_array(self, name: str, i: int, cached: bool = False) -> np.ndarray:
         layout = self._layouts[name]
         shard, k = divmod(i, self.spec.shard_size)
+        if cached:
+            decoded = self._decoded(layout, shard)
+            if decoded is not None and decoded.holds(k, k, 1):
+                return decoded.values[k]
         try:
             return self._inner(layout, shard, k, layout.inner_shape())[0]
         except ChunkError as exc:
             raise self._fail(i, name, exc) from None
 
-    def _rows(self, name: str, i: int, start: int, count: int) -> np.ndarray:
+    def _rows(self, name: str, i: int, start: int, count: int, cached: bool = False) -> np.ndarray:
         """Rows ``[start, start + count)`` of a ragged table (global row numbers)."""
         layout = self._layouts[name]
         if count == 0:
@@ -379,6 +416,10 @@ class TargetStore:
             raise self._fail(i, "sample_info", ChunkError(f"rows [{start}, {start + count}) of {name!r} lie outside "
                                                           f"shard {shard}"))
         first, last = local // step, (local + count - 1) // step
+        if cached:
+            decoded = self._decoded(layout, shard)
+            if decoded is not None and decoded.holds(first, last, step):
+                return decoded.values[local:local + count]
         try:
             parts = [self._inner(layout, shard, k, layout.inner_shape()) for k in range(first, last + 1)]
         except ChunkError as exc:
@@ -387,9 +428,9 @@ class TargetStore:
         lo = local - first * step
         return data[lo:lo + count]
 
-    def _info(self, i: int) -> list[int]:
+    def _info(self, i: int, cached: bool = False) -> list[int]:
         """``sample_info`` of sample i (see ``info_columns``) as Python ints."""
-        return self._sample_array("sample_info", i).tolist()
+        return self._sample_array("sample_info", i, cached).tolist()
 
     @property
     def _rows_at(self) -> int:
@@ -461,14 +502,21 @@ class TargetStore:
             g = store.geometry(i)
             t = dl.object_depth_targets(g.boxes, dl.apply_image_aug(g.lidar2img, aug), size, store.config,
                                         labels=g.names, num_points=g.num_points, visibility=g.visibility)
+
+        Its arrays are read-only (views of the geometry cache: copy before changing them). The
+        first read of a shard decodes and verifies that shard's geometry (see the class docstring).
         """
+        return self._geometry(key, cached=True)
+
+    def _geometry(self, key: str | int, cached: bool) -> SampleGeometry:
         i = self._checked(key)
-        info = self._info(i)
+        info = self._info(i, cached)
         at, c = self._rows_at, len(self.spec.cameras)
-        boxes = self._rows("boxes3d", i, info[at], info[at + 1])
-        cameras = self._sample_array("cameras", i)
-        pose = self._sample_array("lidar_pose", i)
-        labels = boxes[:, 9].astype(np.int64)
+        boxes = self._rows("boxes3d", i, info[at], info[at + 1], cached)
+        cameras = self._sample_array("cameras", i, cached)
+        pose = self._sample_array("lidar_pose", i, cached)
+        fields = boxes[:, 9:13].astype(np.int64)  # label, num_lidar_pts, num_radar_pts, visibility: exact ints
+        labels = fields[:, 0]
         return SampleGeometry(
             token=self.sample_tokens[i], index=i, timestamp=info[0],
             lidar2img=cameras[:, 0], lidar2cam=cameras[:, 1],
@@ -476,8 +524,8 @@ class TargetStore:
             lidar2ego=pose[0], ego2global=pose[1],
             boxes=boxes[:, :7], velocity=boxes[:, 7:9], labels=labels,
             names=self._names.take(labels, mode="wrap"),  # -1 (no class) wraps to the trailing ''
-            num_lidar_pts=boxes[:, 10].astype(np.int64), num_radar_pts=boxes[:, 11].astype(np.int64),
-            visibility=_VISIBILITY.take(boxes[:, 12].astype(np.int64), mode="clip"),
+            num_lidar_pts=fields[:, 1], num_radar_pts=fields[:, 2],
+            visibility=_VISIBILITY.take(fields[:, 3], mode="clip"),
         )
 
     def lidar_points(self, key: str | int) -> dict[str, np.ndarray]:
@@ -512,7 +560,7 @@ class TargetStore:
         todo = np.flatnonzero(done) if samples is None else [self.index(int(s)) for s in samples]
         damaged: dict[int, list[str]] = {}
         readers = [("maps", self.__getitem__)] if self.spec.maps else []
-        readers += [("boxes2d", self.boxes), ("geometry", self.geometry)]
+        readers += [("boxes2d", self.boxes), ("geometry", lambda i: self._geometry(i, cached=False))]  # the files now
         if self.spec.has_points:
             readers.append(("points", self.lidar_points))
         for i in todo:
@@ -537,7 +585,8 @@ def _decode_rows(rows: np.ndarray, names: Sequence[str]) -> dict[str, np.ndarray
     }
 
 
-def open_targets(path: str | Path, expect_config: DepthConfig | Mapping[str, Any] | str | None = None) -> TargetStore:
+def open_targets(path: str | Path, expect_config: DepthConfig | Mapping[str, Any] | str | None = None, *,
+                 geometry_cache: int = DEFAULT_GEOMETRY_CACHE_BYTES) -> TargetStore:
     """Open a target store written by ``depthlabels precompute`` for reading.
 
     Parameters
@@ -547,6 +596,8 @@ def open_targets(path: str | Path, expect_config: DepthConfig | Mapping[str, Any
     expect_config : DepthConfig, dict or str, optional
         The configuration training code expects (a DepthConfig, its ``to_dict()`` or its
         ``hash()``); a store made with another raises StoreError naming the differing fields.
+    geometry_cache : int, default 256 MiB
+        Bytes of decoded geometry shards :meth:`TargetStore.geometry` keeps per process (0: none).
 
     Returns
     -------
@@ -565,5 +616,5 @@ def open_targets(path: str | Path, expect_config: DepthConfig | Mapping[str, Any
     >>> t["depth"].shape, t["bins"].dtype                                                 # doctest: +SKIP
     ((6, 32, 88), dtype('uint8'))
     """
-    return TargetStore(path, expect_config)
+    return TargetStore(path, expect_config, geometry_cache=geometry_cache)
 
