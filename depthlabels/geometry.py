@@ -446,6 +446,7 @@ def apply_image_aug(lidar2img: np.ndarray, aug: np.ndarray) -> np.ndarray:
     t = np.asarray(lidar2img, dtype=np.float64)
     if t.shape[-2:] != (4, 4):
         raise ConfigError(f"lidar2img: expected shape (..., 4, 4), got {t.shape}")
-    a4 = np.broadcast_to(np.eye(4), aug.shape[:-2] + (4, 4)).copy()
+    a4 = np.zeros(aug.shape[:-2] + (4, 4))  # (not broadcast_to(eye(4)).copy(): ~3x slower, a hot path)
     a4[..., :3, :3] = aug
+    a4[..., 3, 3] = 1.0
     return a4 @ t
