@@ -11,7 +11,9 @@ with ``PYTHONPATH`` pointing at it. Measured, in this order:
 * random-access reads of the dense maps (``depth``, ``bins``) + the 2D-box rows, one sample
   per read, every read verified in format 2; the share of the checksum in a format-2 read;
 * training delivery: ``geometry(i)`` + object targets made online for a random PETR-style
-  resize / crop / flip (6 cameras, 256x704, stride 16, no images), against format 1's dense read;
+  resize / crop / flip (6 cameras, 256x704, stride 16, no images), over two shuffled epochs of
+  every sample: the first decodes the geometry shards into the reader's cache as it meets them,
+  the second reads them from it; against format 1's dense read;
 * the parent's RSS during precompute beyond the tables, for a quarter of the scenes and all.
 
 It prints every number and the ratios the issue asks for::
@@ -200,36 +202,37 @@ def _reads2(path: Path, count: int) -> tuple[float, float]:
     return count / seconds, crc_seconds / seconds
 
 
-def _delivery(path: Path, count: int) -> float:
-    """Samples/s of geometry(i) + online object targets with a random PETR-style resize / crop / flip."""
+def _delivery(path: Path, epochs: int = 2, geometry_cache: int | None = None) -> list[float]:
+    """Samples/s of geometry(i) + online object targets with a random PETR-style resize / crop / flip, per
+    shuffled epoch over every sample (a fresh reader: the first epoch fills its geometry cache)."""
     import depthlabels as dl
     from depthlabels.store import open_targets
 
-    store = open_targets(path)
+    store = open_targets(path) if geometry_cache is None else open_targets(path, geometry_cache=geometry_cache)
     config = dl.DepthConfig(stride=STRIDE)
     size = (256, 704)
     rng = np.random.default_rng(0)
-    picks = rng.integers(0, len(store), count)
 
-    def one(i: int) -> None:
+    def one(store, i: int) -> None:
         g = store.geometry(i)
-        h0, w0 = (int(v) for v in g.image_sizes[0])
+        h0, w0 = g.image_sizes[0].tolist()
         r = rng.uniform(0.386, 0.55)
         new_h, new_w = int(h0 * r), int(w0 * r)
         x0 = rng.uniform(0, max(new_w - size[1], 0))
         y0 = max(new_h - size[0], 0)  # keep the bottom rows, as PETR does
-        steps = [dl.aug_resize(r), dl.aug_crop(x0, y0)]
-        if rng.random() < 0.5:
-            steps.append(dl.aug_hflip(size[1]))
-        aug = dl.compose_aug(*steps)
+        aug = dl.image_aug_matrix(resize=r, crop=(x0, y0), flip_width=size[1] if rng.random() < 0.5 else None)
         dl.object_depth_targets(g.boxes, dl.apply_image_aug(g.lidar2img, aug), size, config, labels=g.names,
                                 num_points=g.num_points, visibility=g.visibility)
 
-    one(int(picks[0]))
-    t0 = time.perf_counter()
-    for i in picks:
-        one(int(i))
-    return count / (time.perf_counter() - t0)
+    one(open_targets(path), 0)  # load the kernels (another reader: the timed one starts with an empty cache)
+    rates = []
+    for _ in range(epochs):
+        picks = rng.permutation(len(store)).tolist()
+        t0 = time.perf_counter()
+        for i in picks:
+            one(store, i)
+        rates.append(len(picks) / (time.perf_counter() - t0))
+    return rates
 
 
 def _sweep_shards(root: Path, out: Path, config, sizes: list[int], scenes: int) -> list[tuple]:
@@ -315,7 +318,7 @@ def main() -> None:
     gc.collect()  # the tables of the runs above: not the reads' garbage to collect
     read1 = _format1(old_code, "read", str(stores["f1-w2"]), str(args.reads))["dense"]
     read2, crc_share = _reads2(stores["f2-w2"], args.reads)
-    deliver = _delivery(stores["f2-w2"], args.reads)
+    deliver = _delivery(stores["f2-w2"])
     rss = []
     if not args.skip_rss:
         for scenes in (max(1, args.scenes // 4), args.scenes):
@@ -339,8 +342,9 @@ def main() -> None:
     print(f"random dense reads + box rows: format 1 {read1:.0f} samples/s, format 2 (verified) {read2:.0f} "
           f"samples/s -> {read2 / read1:.2f}x (want >= 2); checksums take {100 * crc_share:.1f}% of a format-2 "
           "read (want <= 10%)")
-    print(f"training delivery (geometry + online targets, PETR aug, 6 cams, 256x704, stride {STRIDE}): "
-          f"{deliver:.0f} samples/s (want >= 5000) -> {deliver / read1:.1f}x format 1's dense read (want >= 6)")
+    for epoch, rate in zip(("first epoch, geometry cache filling", "second epoch, from the cache"), deliver):
+        print(f"training delivery (geometry + online targets, PETR aug, 6 cams, 256x704, stride {STRIDE}), {epoch}: "
+              f"{rate:.0f} samples/s (want >= 5000) -> {rate / read1:.1f}x format 1's dense read (want >= 6)")
     for r in rss:
         print(f"parent RSS beyond the tables, {r['samples']} samples: {(r['peak'] - r['base']) / 1e6:.1f} MB "
               f"(base {r['base'] / 1e6:.0f} MB)")
