@@ -84,6 +84,9 @@ def decode_shard(fd: int, index: np.ndarray, layout: ArrayLayout) -> DecodedShar
     if len(written):
         start = int(offsets[written].min())
         data = os.pread(fd, int((offsets[written] + sizes[written]).max()) - start, start)
+        if layout.compressor is None and _decode_packed(data, offsets, sizes, layout, values):
+            values.setflags(write=False)
+            return DecodedShard(values, frozenset())
         view = memoryview(data)
         for k, offset, nbytes in zip(written.tolist(), offsets[written].tolist(), sizes[written].tolist()):
             chunk = view[offset - start:offset - start + nbytes]
@@ -96,6 +99,30 @@ def decode_shard(fd: int, index: np.ndarray, layout: ArrayLayout) -> DecodedShar
                 bad.add(k)
     values.setflags(write=False)
     return DecodedShard(values, frozenset(bad))
+
+
+def _decode_packed(data: bytes, offsets: np.ndarray, sizes: np.ndarray, layout: ArrayLayout,
+                   values: np.ndarray) -> bool:
+    """The common case of an uncompressed array, fast: every inner chunk written, in order, back to back
+    (as the writer lays them out). Each chunk's crc32c is checked as :func:`decode_chunk` does; False
+    (nothing decided) when the layout is not that one or any chunk fails, so the chunk-by-chunk path runs."""
+    import google_crc32c
+
+    n = len(offsets)
+    want = values.nbytes // n if n else 0
+    if n == 0 or not np.little_endian or len(data) != n * (want + 4) or not np.all(sizes == want + 4):
+        return False
+    if not np.array_equal(offsets - offsets[0], np.arange(n, dtype=np.uint64) * np.uint64(want + 4)):
+        return False
+    rows = np.frombuffer(data, dtype=np.uint8).reshape(n, want + 4)
+    stored = rows[:, want:].copy().view("<u4").ravel().tolist()
+    view = memoryview(data)
+    step = want + 4
+    for k in range(n):
+        if google_crc32c.value(view[k * step:k * step + want]) != stored[k]:
+            return False
+    values.reshape(-1).view(np.uint8)[:] = rows[:, :want].reshape(-1)
+    return True
 
 
 class ShardCache:
