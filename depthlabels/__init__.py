@@ -56,6 +56,7 @@ _LAZY = {
     # raster
     "rasterize_boxes": "raster",
     "lidar_depth_map": "raster",
+    "projected_lidar_depth_map": "raster",
     "object_lidar_depth": "raster",
     "points_in_boxes": "raster",
     # one sample

@@ -29,6 +29,7 @@ __all__ = [
     "output_geometry",
     "rasterize_boxes",
     "lidar_depth_map",
+    "projected_lidar_depth_map",
     "points_in_boxes",
     "object_lidar_depth",
 ]
@@ -220,6 +221,70 @@ def lidar_depth_map(
     out = np.zeros((cams.shape[0], h_out, w_out), np.float32)
     if cams.shape[0] and pts.shape[0]:
         kernels.lidar_depth_kernel(pts, cams, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
+    return out
+
+
+def projected_lidar_depth_map(
+    uv: np.ndarray,
+    depth: np.ndarray,
+    camera: np.ndarray,
+    n_cameras: int,
+    image_size: Sequence[int],
+    out_shape: tuple[int, int, float, float],
+    depth_min: float,
+    depth_max: float,
+) -> np.ndarray:
+    """:func:`lidar_depth_map` of points already projected into the cameras' images.
+
+    The same rule: a point is kept when ``0 <= u < W``, ``0 <= v < H`` and
+    ``depth_min <= d < depth_max``, lands in cell ``(floor(v / cell_h), floor(u / cell_w))``
+    (clamped to the last row / column), and a cell takes the smallest ``float32(d)``. On
+    ``geometry.project``'s (u, v, d) of the same points and ``lidar2img`` it equals
+    :func:`lidar_depth_map`; on a store's fixed-point points (``TargetStore.lidar_points``)
+    it differs only where the rounding moves a point across a cell border or the depth range.
+
+    Parameters
+    ----------
+    uv : array_like of shape (P, 2), float
+        Pixels ``[u, v]`` of each point in its camera's image (u right, v down).
+    depth : array_like of shape (P,), float
+        Camera z (m) of each point.
+    camera : array_like of shape (P,), int
+        Camera index of each point, ``0 <= camera < n_cameras``.
+    n_cameras : int
+        Cameras M of the output.
+    image_size : (int, int)
+        Image (H, W) in pixels.
+    out_shape : (int, int, float, float)
+        Output grid (H_out, W_out, cell_h, cell_w).
+    depth_min, depth_max : float
+        Depth range in metres.
+
+    Returns
+    -------
+    ndarray of shape (M, H_out, W_out), float32
+        Minimum depth (m) per cell; 0 = no point.
+
+    Examples
+    --------
+    >>> projected_lidar_depth_map([[5.0, 3.0], [6.0, 2.0], [40.0, 3.0]], [12.0, 9.5, 7.0], [0, 0, 0], 1,
+    ...                           (16, 32), (1, 2, 16.0, 16.0), 1.0, 60.0)
+    array([[[9.5, 0. ]]], dtype=float32)
+    """
+    h_out, w_out, cell_h, cell_w = _parse_out_shape(out_shape)
+    img_h, img_w = parse_image_size(image_size)
+    lo, hi = _parse_depth_range(depth_min, depth_max)
+    if isinstance(n_cameras, bool) or not isinstance(n_cameras, _INTS) or n_cameras < 0:
+        raise ConfigError(f"n_cameras: expected a count >= 0, got {n_cameras!r}")
+    pix = _array(uv, "uv", np.float64, (None, 2))
+    n = pix.shape[0]
+    d = _array(depth, "depth", np.float64, (n,))
+    cam = _array(camera, "camera", np.int64, (n,))
+    if n and (cam.min() < 0 or cam.max() >= n_cameras):
+        raise ConfigError(f"camera: expected indices 0..{int(n_cameras) - 1}, got range [{cam.min()}, {cam.max()}]")
+    out = np.zeros((int(n_cameras), h_out, w_out), np.float32)
+    if n:
+        kernels.projected_lidar_depth_kernel(pix, d, cam, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
     return out
 
 

@@ -17,6 +17,7 @@ from depthlabels.raster import (
     object_lidar_depth,
     output_geometry,
     points_in_boxes,
+    projected_lidar_depth_map,
     rasterize_boxes,
 )
 
@@ -497,3 +498,77 @@ class TestObjectLidarDepth:
         with pytest.raises(DepthLabelsError, match="depth"):
             object_lidar_depth(depth[:, :5], owner, *args)
         assert (object_lidar_depth(depth, owner, np.zeros((0, 3)), *args[1:]) == depth).all()
+
+
+# -- projected_lidar_depth_map -------------------------------------------------------------------
+
+
+def _projected(pts, cams):
+    """(uv (M·P, 2), d (M·P,), camera (M·P,)) of ``geometry.project``, camera-major."""
+    from depthlabels.geometry import project
+
+    u, v, d = project(cams, pts)
+    return np.c_[u.ravel(), v.ravel()], d.ravel(), np.repeat(np.arange(len(cams)), pts.shape[0])
+
+
+def _near_border(x, step, size, tol):
+    """x within ``tol`` of a multiple of ``step`` or of ``size`` (a cell border or the image edge)."""
+    r = np.mod(x, step)
+    return (np.minimum(r, step - r) <= tol) | (np.abs(x - size) <= tol)
+
+
+@pytest.mark.parametrize("image_size,stride,output_size", GRIDS)
+def test_projected_lidar_depth_map_equals_lidar_depth_map(image_size, stride, output_size):
+    """float64 (u, v, d) of ``geometry.project``: the same map as from the 3D points, bit for bit."""
+    out_shape = output_geometry(image_size, stride, output_size)
+    cams = rig(image_size)
+    pts = random_points(np.random.default_rng(22), 3000)
+    uv, d, camera = _projected(pts, cams)
+    ours = projected_lidar_depth_map(uv, d, camera, len(cams), image_size, out_shape, 1.0, 40.0)
+    np.testing.assert_array_equal(ours, lidar_depth_map(pts, cams, image_size, out_shape, 1.0, 40.0))
+    assert (ours > 0).sum() > 50
+
+
+def test_projected_lidar_depth_map_of_fixed_point_points():
+    """A store's fixed-point points (u, v in 1/32 px, depth in 1/1024 m): every cell agrees with the
+    float64 map (depth within half a step) except cells reached by a point that lies within half a
+    uv step of a cell border or the image edge, or within half a depth step of the range ends."""
+    from depthlabels.store import quantize_points
+
+    image_size, out_shape, lo, hi, uv_scale, depth_scale = (900, 1600), (57, 100, 16.0, 16.0), 1.0, 60.0, 32, 1024
+    cams = rig(image_size)
+    pts = random_points(np.random.default_rng(23), 40000)
+    uv, d, camera = _projected(pts, cams)
+    # what precompute stores: points in the image and in [depth_min, depth_max]
+    keep = (d >= lo) & (d <= hi) & (uv[:, 0] >= 0) & (uv[:, 0] < 1600) & (uv[:, 1] >= 0) & (uv[:, 1] < 900)
+    uv, d, camera = uv[keep], d[keep], camera[keep]
+    rows = quantize_points(uv, d, uv_scale, depth_scale)  # read back as TargetStore.lidar_points does:
+    uv_q = rows[:, :2].astype(np.float32) / np.float32(uv_scale)
+    d_q = rows[:, 2].astype(np.float32) / np.float32(depth_scale)
+
+    exact = projected_lidar_depth_map(uv, d, camera, len(cams), image_size, out_shape, lo, hi)
+    fixed = projected_lidar_depth_map(uv_q, d_q, camera, len(cams), image_size, out_shape, lo, hi)
+    agree = ((exact == 0) == (fixed == 0)) & (np.abs(exact - fixed) <= 0.5 / depth_scale + 1e-5)
+    half = 0.5 / uv_scale + 1e-9
+    risky = (_near_border(uv[:, 0], 16.0, 1600, half) | _near_border(uv[:, 1], 16.0, 900, half)
+             | (np.abs(d - lo) <= 0.5 / depth_scale) | (np.abs(d - hi) <= 0.5 / depth_scale))
+    explained = np.zeros_like(agree)
+    for pix in (uv, uv_q):  # a risky point can move a cell's value at its exact and at its rounded place
+        r = np.minimum(np.floor(pix[risky, 1] / 16.0), 56).astype(int)
+        c = np.minimum(np.floor(pix[risky, 0] / 16.0), 99).astype(int)
+        explained[camera[risky], r, c] = True
+    assert (exact > 0).sum() > 5000 and risky.sum() > 0
+    assert not (~agree & ~explained).any()
+    # measured on this draw: 23 of 7,784 occupied cells differ (0.30 %); 72 of 18,121 points are risky
+    assert (~agree).sum() <= 2 * risky.sum() and (~agree).sum() <= 0.004 * (exact > 0).sum()
+
+
+def test_projected_lidar_depth_map_validation():
+    grid = (57, 100, 16.0, 16.0)
+    assert projected_lidar_depth_map(np.zeros((0, 2)), [], [], 2, (900, 1600), grid, 1.0, 60.0).shape == (2, 57, 100)
+    with pytest.raises(ConfigError, match="uv"):
+        projected_lidar_depth_map(np.zeros((3, 3)), np.ones(3), [0, 0, 0], 1, (900, 1600), grid, 1.0, 60.0)
+    with pytest.raises(ConfigError, match="depth"):
+        projected_lidar_depth_map(np.zeros((3, 2)), np.ones(2), [0, 0, 0], 1, (900, 1600), grid, 1.0, 60.0)
+    with pytest.raises(ConfigError, match="camera"):
+        projected_lidar_depth_map(np.zeros((3, 2)), np.ones(3), [0, 1, 2], 2, (900, 1600), grid, 1.0, 60.0)

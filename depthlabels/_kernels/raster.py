@@ -168,9 +168,16 @@ def _project_to_cell(cam, x, y, z, img_h, img_w, cell_h, cell_w, h_out, w_out, d
         return d, -1, -1
     u = (cam[0, 0] * x + cam[0, 1] * y + cam[0, 2] * z + cam[0, 3]) / d
     v = (cam[1, 0] * x + cam[1, 1] * y + cam[1, 2] * z + cam[1, 3]) / d
+    r, c = _cell_of(u, v, img_h, img_w, cell_h, cell_w, h_out, w_out)
+    return d, r, c
+
+
+@kernel(inline="always")
+def _cell_of(u, v, img_h, img_w, cell_h, cell_w, h_out, w_out):
+    """(row, col) of the cell holding image point (u, v); (-1, -1) outside ``[0, W) x [0, H)``."""
     if not (u >= 0.0 and u < img_w and v >= 0.0 and v < img_h):
-        return d, -1, -1
-    return d, min(int(math.floor(v / cell_h)), h_out - 1), min(int(math.floor(u / cell_w)), w_out - 1)
+        return -1, -1
+    return min(int(math.floor(v / cell_h)), h_out - 1), min(int(math.floor(u / cell_w)), w_out - 1)
 
 
 @kernel(parallel=True)
@@ -189,6 +196,23 @@ def lidar_depth_kernel(points, cams, img_h, img_w, cell_h, cell_w, depth_min, de
             cur = dst[r, c]
             if cur == 0.0 or d32 < cur:
                 dst[r, c] = d32
+
+
+@kernel()
+def projected_lidar_depth_kernel(uv, depth, camera, img_h, img_w, cell_h, cell_w, depth_min, depth_max, out):
+    """Min float32 depth of already-projected points per cell of their camera (0 = none); one thread."""
+    h_out, w_out = out.shape[1], out.shape[2]
+    for p in range(depth.shape[0]):
+        d = depth[p]
+        if not (d >= depth_min and d < depth_max):
+            continue
+        r, c = _cell_of(uv[p, 0], uv[p, 1], img_h, img_w, cell_h, cell_w, h_out, w_out)
+        if r < 0:
+            continue
+        d32 = np.float32(d)
+        cur = out[camera[p], r, c]
+        if cur == 0.0 or d32 < cur:
+            out[camera[p], r, c] = d32
 
 
 @kernel()
