@@ -9,7 +9,8 @@ makes them online:
 * a source: :class:`DatasetSource` — a dataset's samples through the data readers (nuScenes tables
   or an mmdet3d / BEVDet / PETR info pkl), held in memory as
   :class:`~depthlabels.data.SampleInfo` (cameras, GT boxes, LiDAR file); or :class:`StoreSource` —
-  a format-2 target store's per-sample geometry (object targets; no tables needed);
+  a format-2 target store's per-sample geometry and projected LiDAR points (objects and ``lidar``
+  targets; no tables needed);
 * :class:`OnlineTargets` — draws the augmentation of (seed, epoch, sample) (an
   :class:`~depthlabels.augment.ImageAugConfig` per camera frame, a
   :class:`~depthlabels.augment.BEVAugConfig` for the LiDAR frame) and makes the targets:
@@ -102,8 +103,10 @@ class StoreSource:
 
     ``source[i]`` is ``store.geometry(i)`` (:class:`~depthlabels.store.SampleGeometry`: source-frame
     ``lidar2img``, image sizes, GT boxes and their filter fields), for the store's done samples in
-    store order. Object targets only: the store keeps LiDAR points projected into the source images,
-    not in 3D, and images are not in the store (use :class:`DatasetSource` for LiDAR kinds or images).
+    store order. :meth:`points` gives the sample's LiDAR points as the store keeps them, projected
+    into the source images (a store made with ``--targets lidar``): enough for the ``lidar`` target
+    of any image augmentation, not for ``object-lidar`` (it needs the points in 3D). Images are not
+    in the store (use :class:`DatasetSource` for ``object-lidar`` or images).
 
     Parameters
     ----------
@@ -123,12 +126,13 @@ class StoreSource:
     def __getitem__(self, index: int) -> Any:
         return self.store.geometry(int(self.indices[index]))
 
-    def points(self, index: int) -> np.ndarray:
-        """Not available: the store's points are projected (``TargetStore.lidar_points``), not 3D."""
-        from .errors import StoreError
-
-        raise StoreError(f"{self.where}: a store source makes object targets only (its LiDAR points are "
-                         "projected into the source images, not kept in 3D); use a DatasetSource for LiDAR kinds")
+    def points(self, index: int) -> dict[str, np.ndarray]:
+        """The sample's projected LiDAR points, ``TargetStore.lidar_points``: ``uv`` (P, 2) source
+        pixels, ``depth`` (P,) m, ``camera`` (P,), ``counts`` (C,); ConfigError when the store has none."""
+        if not self.store.spec.has_points:
+            raise ConfigError(f"{self.where}: the store holds no LiDAR points, so it cannot make the lidar targets "
+                              "(precompute it with --targets objects,lidar, or use a DatasetSource)")
+        return self.store.lidar_points(int(self.indices[index]))
 
 
 # -- one sample's augmentation and targets ------------------------------------------------------------
@@ -314,8 +318,12 @@ class OnlineTargets:
         index : int
             The sample's index in its source (with ``epoch``, it picks the random stream).
         epoch : int
-        points : ndarray of shape (P, 3+), optional
-            The sample's LiDAR points (LiDAR frame, metres), for the ``lidar`` / ``object-lidar`` targets.
+        points : ndarray of shape (P, 3+) or dict, optional
+            The sample's LiDAR points (LiDAR frame, metres), for the ``lidar`` / ``object-lidar``
+            targets; or, for ``lidar`` only, the points projected into the source images as
+            :meth:`StoreSource.points` gives them (``uv`` (P, 2) pixels, ``depth`` (P,) m,
+            ``camera`` (P,)): each camera frame's matrix moves ``uv`` to the augmented pixels and
+            :func:`~depthlabels.raster.projected_lidar_depth_map` makes the map.
         """
         aug = self.augmentation(sample, index, epoch)
         sizes = {f.size for f in aug.frames}
@@ -328,14 +336,47 @@ class OnlineTargets:
         identity = aug.bev == _IDENTITY
         boxes = arrays.boxes if identity else aug.bev.apply_boxes(arrays.boxes)
         moved = None
+        projected = isinstance(points, Mapping)
         if self.needs_points:
             if points is None:
                 raise ConfigError(f"OnlineTargets: targets {self.targets} need the sample's LiDAR points (points=)")
-            moved = np.asarray(points, dtype=np.float64) if identity else aug.bev.apply_points(points)
+            if projected and "object-lidar" in self.targets:
+                raise ConfigError(f"sample {sample.token!r}: the object-lidar target needs the LiDAR points in 3D "
+                                  "(point-in-box tests); projected points (a store's) make the lidar target only")
+            if not projected:
+                moved = np.asarray(points, dtype=np.float64) if identity else aug.bev.apply_points(points)
+        kinds = ("objects",) if projected else self.targets
         targets = object_depth_targets(boxes, lidar2img, size, self.config, labels=arrays.names,
                                        num_points=arrays.num_points, visibility=arrays.visibility, points=moved,
-                                       targets=self.targets)
+                                       targets=kinds)
+        if projected and self.needs_points:
+            lidar = _projected_lidar_targets(points, aug.frames, size, self.config)
+            targets = dataclasses.replace(targets, lidar_depth=lidar)
         return AugmentedSample(sample.token, aug, lidar2img, boxes, size, targets, moved)
+
+
+def _projected_lidar_targets(points: Mapping[str, np.ndarray], frames: Sequence[CameraFrame],
+                             size: tuple[int, int], config: DepthConfig) -> np.ndarray:
+    """(M, H_out, W_out) float32 ``lidar`` target from source-pixel points moved by each camera's frame.
+
+    A BEV augmentation moves the points and ``lidar2img`` together, so it leaves their pixels as
+    they are; only the image augmentation (``frame.matrix``, source → augmented pixels) applies.
+    Depth is camera z, which an image augmentation does not change.
+    """
+    from .raster import projected_lidar_depth_map
+
+    uv = np.asarray(points["uv"], dtype=np.float64)
+    camera = np.asarray(points["camera"], dtype=np.int64)
+    if uv.ndim != 2 or uv.shape[1] != 2 or camera.shape != (uv.shape[0],):
+        raise ConfigError(f"points: expected uv (P, 2) and camera (P,), got {uv.shape} and {camera.shape}")
+    if camera.size and (camera.min() < 0 or camera.max() >= len(frames)):
+        raise ConfigError(f"points: camera indices must be 0..{len(frames) - 1} for {len(frames)} camera frames")
+    mats = np.stack([f.matrix for f in frames]) if frames else np.zeros((0, 3, 3))
+    a = mats[camera]  # (P, 3, 3)
+    h = np.einsum("pij,pj->pi", a[:, :, :2], uv) + a[:, :, 2]  # A @ [u, v, 1]
+    moved = h[:, :2] / h[:, 2:3]
+    return projected_lidar_depth_map(moved, points["depth"], camera, len(frames), size, config.output_shape(size),
+                                     config.depth_min, config.depth_max)
 
 
 # -- the mmdet3d pipeline step ------------------------------------------------------------------------

@@ -206,5 +206,83 @@ def test_store_source_gives_the_readers_targets(synthetic_store):
         assert source[i].token == tables[i].token
         np.testing.assert_array_equal(fixed(source[i], i).targets.bins, store[i]["bins"])
         np.testing.assert_array_equal(online(source[i], i).targets.bins, online(tables[i], i).targets.bins)
-    with pytest.raises(dl.StoreError, match="object targets only"):
+    with pytest.raises(dl.ConfigError, match="no LiDAR points"):
         source.points(0)
+
+
+@pytest.fixture(scope="module")
+def lidar_store(tmp_path_factory):
+    """A store made with --targets objects,lidar (projected points kept) and its dataroot."""
+    from depthlabels.data.synth import write_synthetic_dataset
+    from depthlabels.precompute import precompute
+
+    base = tmp_path_factory.mktemp("online_lidar_store")
+    root = write_synthetic_dataset(base / "root", scenes=1, samples=2, seed=4, sweeps=0, results=False, lidar=True)
+    precompute(root, "v1.0-mini", base / "s.zarr", config=dl.DepthConfig(stride=16), image_size=(90, 176),
+               split="all", targets="objects,lidar")
+    return root, base / "s.zarr"
+
+
+def test_store_source_lidar_targets_from_the_stored_points(lidar_store):
+    """Online LiDAR targets from the store's fixed-point points under random resize / crop / flip /
+    rotation (and BEV augmentation) equal lidar_depth_map of the raw points with the augmented
+    lidar2img in >= 99 % of cells; every differing cell is reached by a point within half a uv step
+    (scaled by the frame's resize) of a cell border or the image edge, or by the depth range ends."""
+    from depthlabels.geometry import project
+    from depthlabels.raster import lidar_depth_map
+    from depthlabels.store import open_targets
+    from depthlabels.training import StoreSource
+
+    root, path = lidar_store
+    store = open_targets(path)
+    source, tables = StoreSource(store), DatasetSource.from_tables(root, "v1.0-mini", min_points=None)
+    config = store.config
+    online = OnlineTargets(config, POLICY, BEVAugConfig.preset("bevdet"), targets=("objects", "lidar"), seed=9)
+    uv_half, depth_half = 0.5 / store.spec.points_uv_scale, 0.5 / store.spec.points_depth_scale
+    cells = differ = 0
+    for i in range(len(source)):
+        got = online(source[i], i, points=source.points(i))
+        size, out_shape = got.image_size, config.output_shape(got.image_size)
+        frames = got.augmentation.frames
+        cams = apply_image_aug(source[i].lidar2img, np.stack([f.matrix for f in frames]))  # no BEV: same pixels
+        raw = tables.points(i)
+        # the store keeps the points seen in the source images; a rotation or a crop past the edge
+        # shows image regions no source pixel reaches, where the 3D-point path finds points too
+        su, sv, sd = project(source[i].lidar2img, raw)
+        (h0, w0), = set(map(tuple, source[i].image_sizes))
+        seen = (su >= 0) & (su < w0) & (sv >= 0) & (sv < h0)  # (M, P)
+        ref = np.concatenate([lidar_depth_map(raw[seen[m]], cams[m:m + 1], size, out_shape, config.depth_min,
+                                              config.depth_max) for m in range(len(cams))])
+        ours = got.targets.lidar_depth
+        assert ours.shape == ref.shape and (ref > 0).sum() > 200
+        # the object targets are those of the 3D-point path
+        np.testing.assert_array_equal(got.targets.bins, online(tables[i], i, points=raw).targets.bins)
+        agree = ((ours == 0) == (ref == 0)) & (np.abs(ours - ref) <= depth_half + 1e-5)
+        u, v, d = project(cams, raw)  # (M, P) exact augmented pixels
+        tol = uv_half * np.sqrt(2) * np.array([f.resize for f in frames])[:, None] + 1e-9  # rotated steps
+        ch, cw = out_shape[2], out_shape[3]
+        near = lambda x, step, edge: (np.minimum(np.mod(x, step), step - np.mod(x, step)) <= tol) | (np.abs(x - edge) <= tol)
+        at_source_edge = (np.abs(su - w0) <= uv_half) | (np.abs(sv - h0) <= uv_half)  # may round out of the store
+        risky = seen & ((near(u, cw, size[1]) | at_source_edge | near(v, ch, size[0]) | (np.abs(d - config.depth_min) <= depth_half)
+                         | (np.abs(d - config.depth_max) <= depth_half)) & (d > 0))
+        explained = np.zeros_like(agree)
+        m, p = np.nonzero(risky)
+        for du in (-1, 0, 1):  # the rounded point may sit in the neighbouring cell
+            for dv in (-1, 0, 1):
+                r = np.clip(np.floor(v[m, p] / ch).astype(int) + dv, 0, out_shape[0] - 1)
+                c = np.clip(np.floor(u[m, p] / cw).astype(int) + du, 0, out_shape[1] - 1)
+                explained[m, r, c] = True
+        assert not (~agree & ~explained).any()
+        cells += agree.size
+        differ += int((~agree).sum())
+    assert differ <= 0.01 * cells  # measured: 12 of 12,000 cells (2 samples x 6 cameras x 20x50)
+
+
+def test_projected_points_refuse_object_lidar(lidar_store):
+    from depthlabels.store import open_targets
+    from depthlabels.training import StoreSource
+
+    source = StoreSource(open_targets(lidar_store[1]))
+    online = OnlineTargets(source.store.config, POLICY, targets=("objects", "object-lidar"))
+    with pytest.raises(dl.ConfigError, match="object-lidar target needs the LiDAR points in 3D"):
+        online(source[0], 0, points=source.points(0))
