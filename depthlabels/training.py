@@ -365,6 +365,9 @@ def _projected_lidar_targets(points: Mapping[str, np.ndarray], frames: Sequence[
     """
     from .raster import projected_lidar_depth_map
 
+    missing = sorted({"uv", "depth", "camera"} - set(points))
+    if missing:
+        raise ConfigError(f"points: projected points need 'uv', 'depth' and 'camera'; missing {missing}")
     uv = np.asarray(points["uv"], dtype=np.float64)
     camera = np.asarray(points["camera"], dtype=np.int64)
     if uv.ndim != 2 or uv.shape[1] != 2 or camera.shape != (uv.shape[0],):

@@ -278,11 +278,19 @@ def test_store_source_lidar_targets_from_the_stored_points(lidar_store):
     assert differ <= 0.01 * cells  # measured: 12 of 12,000 cells (2 samples x 6 cameras x 20x50)
 
 
-def test_projected_points_refuse_object_lidar(lidar_store):
+def test_store_lidar_targets_through_the_torch_dataset_and_refusals(lidar_store):
+    """OnlineTargetsDataset over a StoreSource reads the stored points; object-lidar and bad points refuse."""
+    from depthlabels.model import OnlineTargetsDataset
     from depthlabels.store import open_targets
     from depthlabels.training import StoreSource
 
     source = StoreSource(open_targets(lidar_store[1]))
-    online = OnlineTargets(source.store.config, POLICY, targets=("objects", "object-lidar"))
+    online = OnlineTargets(source.store.config, POLICY, targets=("objects", "lidar"), seed=1)
+    item = OnlineTargetsDataset(source, online, images=False)[1]
+    np.testing.assert_array_equal(item["lidar_depth"], online(source[1], 1, points=source.points(1)).targets.lidar_depth)
+    assert (item["lidar_depth"] > 0).sum() > 200
+    with pytest.raises(dl.ConfigError, match="missing \\['camera'\\]"):
+        online(source[0], 0, points={"uv": np.zeros((1, 2)), "depth": np.ones(1)})
+    both = OnlineTargets(source.store.config, POLICY, targets=("objects", "object-lidar"))
     with pytest.raises(dl.ConfigError, match="object-lidar target needs the LiDAR points in 3D"):
-        online(source[0], 0, points=source.points(0))
+        both(source[0], 0, points=source.points(0))
