@@ -23,29 +23,11 @@ from operator import attrgetter
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
-import msgspec
 import numpy as np
 
-from ._tables import Int64, SampleAnnotation, decode_chunks, record_error
+from ._tables import SampleAnnotation, decode_chunks, record_error
 
 __all__ = ["AnnotationColumns"]
-
-
-class _Decoded(msgspec.Struct, gc=False):
-    """The fields of a record the columns keep (the schema's, with the same defaults)."""
-
-    token: str
-    sample_token: str
-    instance_token: str
-    translation: tuple[float, ...]
-    size: tuple[float, ...]
-    rotation: tuple[float, ...]
-    visibility_token: str = ""
-    attribute_tokens: tuple[str, ...] = ()
-    prev: str = ""
-    next: str = ""
-    num_lidar_pts: Int64 = 0
-    num_radar_pts: Int64 = 0
 
 
 _WIDTHS = {"translation": 3, "size": 3, "rotation": 4}
@@ -103,7 +85,7 @@ class AnnotationColumns:
         parts = _Growing(size // 200 + 1024)
         self._odd: dict[int, dict[str, Any]] = {}  # row -> fields the columns cannot hold
         first = 0
-        for records in decode_chunks(path, "sample_annotation", _Decoded):
+        for records in decode_chunks(path, "sample_annotation", SampleAnnotation):
             self._add(records, first, parts, lookups)
             first += len(records)
         self._finish(parts, first)
