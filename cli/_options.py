@@ -9,17 +9,17 @@ from depthlabels.errors import DepthLabelsError
 
 
 def parse_hw(value: str | None, what: str) -> tuple[int, int] | None:
-    """Parse ``"HxW"`` (e.g. ``512x1408``) into (H, W); raises click.BadParameter."""
+    """Parse ``"HxW"`` (e.g. ``512x1408``) into (H, W) with the package's one size validator
+    (:func:`depthlabels._parse.parse_image_size`); raises click.BadParameter."""
     if value is None:
         return None
+    from depthlabels._parse import parse_image_size
+    from depthlabels.errors import ConfigError
+
     try:
-        h_text, w_text = value.lower().split("x")
-        h, w = int(h_text), int(w_text)
-    except ValueError:
-        raise click.BadParameter(f"expected HxW such as 512x1408, got {value!r}", param_hint=what) from None
-    if h <= 0 or w <= 0:
-        raise click.BadParameter(f"expected positive sizes, got {value!r}", param_hint=what)
-    return h, w
+        return parse_image_size(value, what)
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc), param_hint=what) from None
 
 
 def hw_callback(ctx: click.Context, param: click.Parameter, value: str | None) -> tuple[int, int] | None:
