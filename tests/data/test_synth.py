@@ -20,7 +20,7 @@ from depthlabels.data.synth import (
     annotation_velocities,
     synthetic_results,
     synthetic_tables,
-    write_results,
+    write_results_document,
     write_sensor_files,
     write_synthetic_dataset,
     write_tables,
@@ -488,7 +488,7 @@ def test_results_cap_and_injection(tmp_path):
     assert all(np.isnan(v).all() for v in vel.values())
     res = synthetic_results(ds, noise=DetectionNoise.perfect())
     assert all(b["velocity"] == [0.0, 0.0] for boxes in res["results"].values() for b in boxes)
-    path = write_results(tmp_path / "r.json", res)
+    path = write_results_document(tmp_path / "r.json", res)
     assert json.loads(path.read_text()) == res
     write_tables(tmp_path / "root", ds)
     assert json.loads((tmp_path / "root" / "v1.0-mini" / "sample_annotation.json").read_text())[0]["prev"] == ""
@@ -650,7 +650,7 @@ def test_devkit_controlled_case_class_range_and_perfect_scores(tmp_path):
             a["num_lidar_pts"] = max(a["num_lidar_pts"], 10)
     root = tmp_path / "d"
     write_tables(root, ds)
-    write_results(root / "results.json", synthetic_results(ds, noise=DetectionNoise.perfect()))
+    write_results_document(root / "results.json", synthetic_results(ds, noise=DetectionNoise.perfect()))
     doc = run_devkit("synth_devkit_eval.py", root, ds.version, root / "results.json", ds.eval_set, tmp_path / "eval")
     assert doc["gt_samples"] == len(val)
     assert doc["gt_boxes_filtered"] == len(val)  # 49.9 m kept, 50.1 m and 200 m dropped

@@ -93,11 +93,11 @@ def test_gt_command_bad_dataroot_exit_2(tmp_path):
 
 def test_absent_split_scenes_warn_once_and_strict_refuses(tmp_path):
     """A partial copy of a split: `gt` and `eval` warn in one line and go on; --strict exits 2."""
-    from depthlabels.data.synth import synthetic_results, synthetic_tables, write_results, write_tables
+    from depthlabels.data.synth import synthetic_results, synthetic_tables, write_results_document, write_tables
 
     ds = synthetic_tables(2, 3, 4, "v1.0-mini", boxes_per_sample=8, sweeps=0)  # mini_val names 2 scenes
     write_tables(tmp_path / "d", ds)
-    results = write_results(tmp_path / "r.json", synthetic_results(ds, seed=1))
+    results = write_results_document(tmp_path / "r.json", synthetic_results(ds, seed=1))
     args = ["--dataroot", tmp_path / "d", "--version", "v1.0-mini", "--split", "mini_val"]
     for command in (["gt", *args, "--out", tmp_path / "gt.json"], ["eval", results, *args, "--out", tmp_path / "o"]):
         r = _run(*command)

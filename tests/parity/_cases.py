@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from depthlabels.data.synth import DetectionNoise, synthetic_results, synthetic_tables, write_results, write_tables
+from depthlabels.data.synth import DetectionNoise, synthetic_results, synthetic_tables, write_results_document, write_tables
 
 GRID = 1.0 / 1024  # coordinates on this grid make "exactly at the threshold" exact in float64
 
@@ -408,7 +408,7 @@ def build_cases(root: Path, seed: int = 20240601) -> list[Case]:
         ds, res, cfg = builder(rng)
         dataroot = root / name
         write_tables(dataroot, ds)
-        results = write_results(dataroot / "results.json", copy.deepcopy(res))
+        results = write_results_document(dataroot / "results.json", copy.deepcopy(res))
         config = None
         if cfg is not None:
             config = dataroot / "config.json"

@@ -12,7 +12,7 @@ detections of the val scenes in the submission format, and optionally LiDAR swee
 The building blocks are public so a test can make a controlled case: build the tables in
 memory (:func:`synthetic_tables`), edit the records, write them (:func:`write_tables`), make
 detections from the edited tables (:func:`synthetic_results` with a :class:`DetectionNoise`,
-e.g. ``DetectionNoise.perfect()``), edit those and write them (:func:`write_results`).
+e.g. ``DetectionNoise.perfect()``), edit those and write them (:func:`write_results_document`).
 docs/synth.md describes the world, the rig and every knob. The modules: ``_world`` simulates a
 scene, ``_tables`` turns it into the 13 tables, ``_sensors`` writes LiDAR files and images,
 ``_results`` makes detections, ``_dataset`` holds the entry points re-exported here.
@@ -30,7 +30,7 @@ from ._dataset import (
     annotation_velocities,
     synthetic_results,
     synthetic_tables,
-    write_results,
+    write_results_document,
     write_sensor_files,
     write_synthetic_dataset,
     write_tables,
@@ -44,7 +44,7 @@ __all__ = [
     "synthetic_tables",
     "write_tables",
     "synthetic_results",
-    "write_results",
+    "write_results_document",
     "write_sensor_files",
     "write_synthetic_dataset",
     "annotation_velocities",

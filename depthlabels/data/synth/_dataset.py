@@ -24,7 +24,7 @@ __all__ = [
     "synthetic_tables",
     "write_tables",
     "synthetic_results",
-    "write_results",
+    "write_results_document",
     "write_sensor_files",
     "write_synthetic_dataset",
     "annotation_velocities",
@@ -90,9 +90,9 @@ class SyntheticDataset:
         This is the origin of the devkit's ``ego_dist`` (class-range filter), so e.g. a box at
         ``ego_translation(t) + [50, 0, z]`` is exactly 50 m from the ego for the evaluation.
         """
-        from ._results import _lidar_ego_positions
+        from ._results import lidar_ego_positions
 
-        return _lidar_ego_positions(self.tables, [sample_token])[0]
+        return lidar_ego_positions(self.tables, [sample_token])[0]
 
 
 def _check_int(name: str, value, minimum: int) -> int:
@@ -274,13 +274,13 @@ def synthetic_results(
     return make_results(dataset.tables, dataset.sample_tokens(split), rng, noise, max_boxes_per_sample)
 
 
-def write_results(path: str | Path, results: dict) -> Path:
+def write_results_document(path: str | Path, document: dict) -> Path:
     """Write a submission dict (``{"meta", "results"}``) as JSON; returns the path."""
     path = Path(path)
-    if not isinstance(results, dict) or "results" not in results or "meta" not in results:
-        raise ConfigError(f"results: expected a dict with 'meta' and 'results', got {type(results).__name__}")
+    if not isinstance(document, dict) or "results" not in document or "meta" not in document:
+        raise ConfigError(f"document: expected a dict with 'meta' and 'results', got {type(document).__name__}")
     _prepare_dir(path.parent, "results path")
-    path.write_text(json.dumps(results))
+    path.write_text(json.dumps(document))
     return path
 
 
@@ -344,7 +344,7 @@ def write_synthetic_dataset(
     if lidar or images:
         write_sensor_files(out, dataset, lidar=lidar, images=images)
     if results:
-        write_results(out / "results.json", synthetic_results(dataset))
+        write_results_document(out / "results.json", synthetic_results(dataset))
     if infos:
         write_info_pkls(out, dataset.version, dataset.splits)
     logger.info("wrote synthetic %s dataset with %d scenes to %s", version, scenes, out)

@@ -161,7 +161,7 @@ def make_results(
     if max_boxes_per_sample < 1:
         raise ConfigError(f"max_boxes_per_sample: expected >= 1, got {max_boxes_per_sample!r}")
     sample_index = {t: i for i, t in enumerate(sample_tokens)}
-    ego_xyz = _lidar_ego_positions(tables, sample_tokens)
+    ego_xyz = lidar_ego_positions(tables, sample_tokens)
     category = {c["token"]: c["name"] for c in tables["category"]}
     inst_cat = {i["token"]: category[i["category_token"]] for i in tables["instance"]}
     attr_name = {a["token"]: a["name"] for a in tables["attribute"]}
@@ -319,7 +319,7 @@ def make_results(
     return {"meta": dict(CAMERA_ONLY_META), "results": results}
 
 
-def _lidar_ego_positions(tables: dict[str, list[dict]], sample_tokens: list[str]) -> np.ndarray:
+def lidar_ego_positions(tables: dict[str, list[dict]], sample_tokens: list[str]) -> np.ndarray:
     """Ego translation (S, 3) at each sample's LIDAR_TOP keyframe (the devkit's ego_dist origin)."""
     channel_of_sensor = {s["token"]: s["channel"] for s in tables["sensor"]}
     channel_of_calib = {c["token"]: channel_of_sensor[c["sensor_token"]] for c in tables["calibrated_sensor"]}
