@@ -40,40 +40,13 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _format1 import format1_code, run_format1  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 VERSION = "v1.0-trainval"
 STRIDE = 16
-
-# format-1 operations, run with PYTHONPATH=<the old code>: precompute, read
-_FORMAT1 = r"""
-import json, sys, time
-import numpy as np
-from depthlabels import DepthConfig
-op = sys.argv[1]
-if op == "warm":  # compile (and cache) the old code's kernels outside the timings
-    from depthlabels.data import NuScenesTables, load_sample
-    from depthlabels.precompute import sample_targets
-    tables = NuScenesTables(sys.argv[2], sys.argv[3])
-    sample_targets(load_sample(tables, tables.sample_tokens()[0], min_points=None), DepthConfig(stride=16))
-    print("{}")
-elif op == "precompute":
-    from depthlabels.precompute import precompute
-    t0 = time.perf_counter()
-    s = precompute(sys.argv[2], sys.argv[3], sys.argv[4], config=DepthConfig(stride=int(sys.argv[5])),
-                   workers=int(sys.argv[6]))
-    print(json.dumps({"seconds": time.perf_counter() - t0, "written": s.written}))
-elif op == "read":
-    from depthlabels.store import open_targets
-    store = open_targets(sys.argv[2])
-    picks = np.random.default_rng(0).integers(0, len(store), int(sys.argv[3]))
-    store[int(picks[0])]
-    t0 = time.perf_counter()
-    for i in picks:
-        store[int(i)]
-        store.boxes(int(i))
-    dense = len(picks) / (time.perf_counter() - t0)
-    print(json.dumps({"dense": dense}))
-"""
 
 # the parent's RSS during a format-2 precompute (psutil sampling thread)
 _RSS = r"""
@@ -111,26 +84,6 @@ def _dataset(out: Path, scenes: int, samples: int) -> Path:
     subprocess.run([sys.executable, "-c", code, str(root), str(scenes), str(samples), VERSION], check=True, cwd=REPO)
     print(f"wrote {root} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return root
-
-
-def _format1_code(into: Path, rev: str | None) -> str:
-    """Extract the last format-1 package (depthlabels/ of the commit before format 2) into ``into``."""
-    if rev is None:
-        gone = subprocess.run(["git", "rev-list", "-1", "HEAD", "--", "depthlabels/_store_layout.py"], cwd=REPO,
-                              capture_output=True, text=True, check=True).stdout.strip()
-        rev = f"{gone}^"
-    archive = subprocess.run(["git", "archive", rev, "depthlabels"], cwd=REPO, capture_output=True, check=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
-    return rev
-
-
-def _format1(code_dir: Path, *args: str) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(code_dir)}
-    proc = subprocess.run([sys.executable, "-c", _FORMAT1, *args], cwd=code_dir, env=env, capture_output=True,
-                          text=True)
-    if proc.returncode:
-        raise SystemExit(f"format-1 {args[0]} failed:\n{proc.stderr}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def _disk(path: Path) -> tuple[int, int, int]:
@@ -296,7 +249,7 @@ def main() -> None:
         return
     n = args.scenes * args.samples
     old_code = Path(tempfile.mkdtemp(prefix="format1-", dir=args.out))
-    rev = _format1_code(old_code, args.format1_rev)
+    rev = format1_code(old_code, args.format1_rev)
     stores = {name: args.out / f"{name}.zarr" for name in ("f1-w2", "f2-w2", "f2-w1")}
     reuse = args.reuse_stores and all(p.exists() for p in stores.values())
     if not reuse:
@@ -306,17 +259,18 @@ def main() -> None:
         for p in args.out.glob("*.lock"):
             p.unlink()
 
-    _format1(old_code, "warm", str(root), VERSION)
+    run_format1(old_code, "warm", str(root), VERSION)
     anchor = _anchor(root, config, min(args.anchor_samples, n))
     if reuse:
         f1_w2 = f2_w2 = f2_w1 = float("nan")
     else:
-        f1_w2 = _format1(old_code, "precompute", str(root), VERSION, str(stores["f1-w2"]), str(STRIDE), "2")["seconds"]
+        f1_w2 = run_format1(old_code, "precompute", str(root), VERSION, str(stores["f1-w2"]), str(STRIDE),
+                            "2")["seconds"]
         f2_w2 = _precompute2(root, stores["f2-w2"], config, 2)
         f2_w1 = _precompute2(root, stores["f2-w1"], config, 1)
     disk1, disk2 = _disk(stores["f1-w2"]), _disk(stores["f2-w2"])
     gc.collect()  # the tables of the runs above: not the reads' garbage to collect
-    read1 = _format1(old_code, "read", str(stores["f1-w2"]), str(args.reads))["dense"]
+    read1 = run_format1(old_code, "read", str(stores["f1-w2"]), str(args.reads))["dense"]
     read2, crc_share = _reads2(stores["f2-w2"], args.reads)
     deliver = _delivery(stores["f2-w2"])
     rss = []

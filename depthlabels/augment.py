@@ -177,7 +177,8 @@ class ImageAugConfig:
                        train: bool = True) -> list[CameraFrame]:
         """The frames of one sample's cameras: one draw each (``per_camera``), or one draw shared by
         all cameras (PETR; cameras of another source size get the same resize, crop, flip and rotation)."""
-        sizes = [tuple(int(v) for v in s) for s in source_sizes]
+        sizes = [s if type(s) is tuple and len(s) == 2 and type(s[0]) is int and type(s[1]) is int  # the hot path
+                 else tuple(int(v) for v in s) for s in source_sizes]
         if self.per_camera or not train:
             return [self.sample(s, rng, train=train) for s in sizes]
         if not sizes:

@@ -27,7 +27,9 @@ has recipes.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
+import math
 import weakref
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -40,7 +42,8 @@ from .errors import ConfigError, DatasetError
 from .frame import CameraFrame
 from .targets import DepthTargets, object_depth_targets, parse_targets
 
-__all__ = ["DatasetSource", "StoreSource", "Augmentation", "AugmentedSample", "OnlineTargets", "DepthTargetsTransform"]
+__all__ = ["DatasetSource", "StoreSource", "Augmentation", "AugmentedSample", "AugmentedBatch", "OnlineTargets",
+           "DepthTargetsTransform"]
 
 log = logging.getLogger(__name__)
 
@@ -153,17 +156,47 @@ class Augmentation:
 
     def lidar2img(self, lidar2img: np.ndarray) -> np.ndarray:
         """(M, 4, 4) source-frame camera matrices → those of the augmented images and LiDAR frame:
-        ``A4_m @ lidar2img_m @ inv(B4)``."""
+        ``A4_m @ lidar2img_m @ inv(B4)`` (the numbers :class:`OnlineTargets` makes its targets with)."""
         cams = np.asarray(lidar2img, dtype=np.float64)
         if cams.shape != (len(self.frames), 4, 4):
             raise ConfigError(f"lidar2img: expected ({len(self.frames)}, 4, 4) for {len(self.frames)} camera "
                               f"frames, got {cams.shape}")
-        from .geometry import apply_image_aug
+        cams_out, _ = _augment_batch([self], cams[None], np.zeros((0, 7)), np.zeros(2, np.int64))
+        return cams_out[0]
 
-        first = self.frames[0].matrix if self.frames else np.eye(3)
-        same = all(f is self.frames[0] for f in self.frames)  # PETR: one frame for every camera
-        out = apply_image_aug(cams, first if same else np.stack([f.matrix for f in self.frames]))
-        return out if self.bev == _IDENTITY else self.bev.apply_lidar2img(out)
+
+def _augment_batch(augmentations: Sequence[Augmentation], src_cams: np.ndarray, boxes: np.ndarray,
+                   box_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B, M, 4, 4) augmented ``lidar2img`` and (sum N, 7) BEV-moved boxes of a batch, in one kernel call.
+
+    ``src_cams`` (B, M, 4, 4) float64 source frame; ``boxes`` (sum N, 7) float64, sample b's rows
+    ``box_start[b]:box_start[b + 1]``. A sample without BEV augmentation keeps its boxes and gets
+    ``A4 @ lidar2img`` only.
+    """
+    from ._kernels.online import augment_kernel  # numba, imported on first use
+
+    count, cams = src_cams.shape[:2]
+    img_aug = np.empty((count, cams, 3, 3))
+    bev = np.empty((count, 3, 3))
+    yaw = np.empty(count)
+    flip = np.empty((count, 2), np.bool_)
+    moved = np.empty(count, np.bool_)
+    for b, aug in enumerate(augmentations):
+        frames = aug.frames
+        if frames and all(f is frames[0] for f in frames):  # PETR: one frame for every camera
+            img_aug[b] = frames[0].matrix
+        else:
+            for m, frame in enumerate(frames):
+                img_aug[b, m] = frame.matrix
+        t = aug.bev
+        moved[b] = t != _IDENTITY
+        bev[b] = t.matrix
+        yaw[b] = math.radians(t.rotate_deg)
+        flip[b] = t.flip_dx, t.flip_dy
+    cams_out = np.empty_like(src_cams)
+    boxes_out = np.empty_like(boxes)
+    augment_kernel(src_cams, img_aug, bev, yaw, flip, moved, box_start, boxes, cams_out, boxes_out)
+    return cams_out, boxes_out
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -196,31 +229,108 @@ class AugmentedSample:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class _SampleArrays:
-    """What the targets read of a sample, gathered once (the sample's arrays do not change)."""
+class AugmentedBatch:
+    """B samples after augmentation, with their targets stacked: what :meth:`OnlineTargets.batch` makes.
 
-    lidar2img: np.ndarray  # (M, 4, 4) source frame
+    ``batch[b]`` is sample b's :class:`AugmentedSample` (views into these arrays), the same as
+    ``OnlineTargets(...)(sample, index, epoch)`` gives.
+
+    Attributes
+    ----------
+    tokens : tuple of str
+    augmentations : tuple of Augmentation
+    lidar2img : ndarray of shape (B, M, 4, 4), float64
+        Camera matrices of the augmented images, for the augmented LiDAR frames.
+    boxes : ndarray of shape (sum N, 7), float64
+        GT boxes of every sample in its augmented LiDAR frame, sample b's rows
+        ``box_start[b]:box_start[b + 1]``.
+    box_start : ndarray of shape (B + 1,), int64
+    image_size : (int, int)
+        (H, W) of every augmented image.
+    depth, bins, owner : ndarray of shape (B, M, H_out, W_out)
+        The object targets (:class:`~depthlabels.targets.DepthTargets`), float32 / uint8 / int32.
+    lidar_depth, object_lidar_depth : ndarray of shape (B, M, H_out, W_out), float32, or None
+    config : DepthConfig
+    """
+
+    tokens: tuple[str, ...]
+    augmentations: tuple[Augmentation, ...]
+    lidar2img: np.ndarray
+    boxes: np.ndarray
+    box_start: np.ndarray
+    image_size: tuple[int, int]
+    depth: np.ndarray
+    bins: np.ndarray
+    owner: np.ndarray
+    config: DepthConfig
+    lidar_depth: np.ndarray | None = None
+    object_lidar_depth: np.ndarray | None = None
+    _boxes2d: np.ndarray | None = None  # (M · sum N · 4,), sample b's block from 4 · M · box_start[b]
+    _valid: np.ndarray | None = None  # (M · sum N,)
+    _box_depth: np.ndarray | None = None  # (M · sum N,)
+    _points: tuple[np.ndarray | None, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    @functools.cached_property
+    def fg(self) -> np.ndarray:
+        """(B, M, H_out, W_out) bool: cells owned by a box."""
+        return self.owner >= 0
+
+    def __getitem__(self, b: int) -> AugmentedSample:
+        lo, hi = int(self.box_start[b]), int(self.box_start[b + 1])
+        cams = self.lidar2img.shape[1]
+        at, n = cams * lo, hi - lo
+        per_box = slice(at, at + cams * n)
+        targets = DepthTargets(
+            depth=self.depth[b], bins=self.bins[b], owner=self.owner[b],
+            boxes2d=self._boxes2d[4 * at:4 * (at + cams * n)].reshape(cams, n, 4),
+            valid=self._valid[per_box].reshape(cams, n), box_depth=self._box_depth[per_box].reshape(cams, n),
+            config=self.config,
+            lidar_depth=None if self.lidar_depth is None else self.lidar_depth[b],
+            object_lidar_depth=None if self.object_lidar_depth is None else self.object_lidar_depth[b])
+        return AugmentedSample(self.tokens[b], self.augmentations[b], self.lidar2img[b], self.boxes[lo:hi],
+                               self.image_size, targets, self._points[b] if self._points else None)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _SampleArrays:
+    """What the targets read of a sample, parsed and checked once (the sample's arrays do not change)."""
+
+    lidar2img: np.ndarray  # (M, 4, 4) float64 source frame
     image_sizes: tuple[tuple[int, int], ...]
-    boxes: np.ndarray  # (N, 7)
+    boxes: np.ndarray  # (N, 7) float64
+    keep: np.ndarray  # (N,) bool: the config's class, visibility and point filters
     names: np.ndarray  # (N,) detection names
     num_points: np.ndarray | None  # (N,), None when unknown
     visibility: np.ndarray  # (N,)
 
     @classmethod
-    def of(cls, sample: Any) -> _SampleArrays:
-        """From a reader's SampleInfo or a store's SampleGeometry (``TargetStore.geometry``)."""
+    def of(cls, sample: Any, config: DepthConfig) -> _SampleArrays:
+        """From a reader's SampleInfo or a store's SampleGeometry (``TargetStore.geometry``), with
+        ``object_depth_targets``' checks (``parse_boxes``, ``parse_lidar2img``, ``select_boxes``)."""
+        from ._parse import parse_boxes, parse_lidar2img
+        from .boxes import select_boxes
+
         gt = getattr(sample, "gt", sample)  # SampleGeometry carries the box arrays itself
         known = bool(np.all(gt.num_lidar_pts >= 0) and np.all(gt.num_radar_pts >= 0))
         if hasattr(sample, "cameras"):
             sizes, names = tuple(c.image_size for c in sample.cameras), gt.detection_name
         else:
             sizes, names = tuple((int(h), int(w)) for h, w in sample.image_sizes), gt.names
-        return cls(np.asarray(sample.lidar2img, dtype=np.float64), sizes, gt.boxes, names,
-                   gt.num_points if known else None, gt.visibility)
+        boxes = parse_boxes(gt.boxes, allow_nonfinite=True)
+        num_points = gt.num_points if known else None
+        keep = select_boxes(config, len(boxes), labels=names, num_points=num_points, visibility=gt.visibility)
+        return cls(parse_lidar2img(sample.lidar2img), sizes, boxes, keep, names, num_points, gt.visibility)
 
 
 class OnlineTargets:
     """Draw a sample's augmentation and make its targets for the augmented frame.
+
+    ``online(sample, index, epoch)`` makes one sample, :meth:`batch` many at once (one kernel call
+    for all of them: what a DataLoader's batch should use); a sample's result is the same either
+    way, whatever else is in its batch.
 
     Parameters
     ----------
@@ -286,10 +396,10 @@ class OnlineTargets:
         try:
             return self._arrays[sample]
         except KeyError:
-            arrays = self._arrays[sample] = _SampleArrays.of(sample)
+            arrays = self._arrays[sample] = _SampleArrays.of(sample, self.config)
             return arrays
         except TypeError:  # a sample that cannot be weakly referenced: gather every time
-            return _SampleArrays.of(sample)
+            return _SampleArrays.of(sample, self.config)
 
     @property
     def needs_points(self) -> bool:
@@ -298,7 +408,9 @@ class OnlineTargets:
 
     def augmentation(self, sample: Any, index: int, epoch: int = 0) -> Augmentation:
         """The augmentation of sample ``index`` in ``epoch``: the same on every call and in every process."""
-        sizes = self._sample_arrays(sample).image_sizes
+        return self._draw(self._sample_arrays(sample).image_sizes, index, epoch)
+
+    def _draw(self, sizes: Sequence[tuple[int, int]], index: int, epoch: int) -> Augmentation:
         rng = sample_rng(self.seed, index, epoch) if self.train else None
         if self.image_aug is not None:
             frames = self.image_aug.sample_cameras(sizes, rng, train=self.train)
@@ -306,7 +418,7 @@ class OnlineTargets:
             frames = [CameraFrame.fit(s, self.image_size) for s in sizes]
         else:
             frames = [CameraFrame.identity(s) for s in sizes]
-        bev = self.bev_aug.sample(rng, train=True) if (self.bev_aug is not None and self.train) else BEVTransform()
+        bev = self.bev_aug.sample(rng, train=True) if (self.bev_aug is not None and self.train) else _IDENTITY
         return Augmentation(tuple(frames), bev)
 
     def __call__(self, sample: Any, index: int, epoch: int = 0, points: np.ndarray | None = None) -> AugmentedSample:
@@ -325,34 +437,145 @@ class OnlineTargets:
             ``camera`` (P,)): each camera frame's matrix moves ``uv`` to the augmented pixels and
             :func:`~depthlabels.raster.projected_lidar_depth_map` makes the map.
         """
-        aug = self.augmentation(sample, index, epoch)
-        sizes = {f.size for f in aug.frames}
-        if len(sizes) > 1:
-            raise DatasetError(f"sample {sample.token!r}: cameras of different sizes {sorted(sizes)} after the "
-                               "augmentation; give an image policy or image_size to bring them to one")
-        size = sizes.pop() if sizes else (1, 1)
-        arrays = self._sample_arrays(sample)
-        lidar2img = aug.lidar2img(arrays.lidar2img)
-        identity = aug.bev == _IDENTITY
-        boxes = arrays.boxes if identity else aug.bev.apply_boxes(arrays.boxes)
-        moved = None
-        projected = isinstance(points, Mapping)
+        return self.batch([sample], [index], epoch, None if points is None else [points])[0]
+
+    def load_kernels(self) -> None:
+        """Load (compile, or read from numba's cache) the kernels :meth:`batch` calls, now.
+
+        Call it before starting worker processes by fork (``OnlineTargetsDataset`` does): they then
+        inherit the loaded kernels instead of each loading them (~1-2 s) on its first batch.
+        """
+        src = np.zeros((1, 1, 4, 4))
+        src[0, 0] = np.eye(4)
+        box_start = np.zeros(2, np.int64)
+        lidar2img, boxes = _augment_batch([Augmentation((CameraFrame.identity((16, 16)),))], src, np.zeros((0, 7)),
+                                          box_start)
+        if self.config.rule != "devkit":
+            _object_targets(boxes, box_start, np.zeros(0, np.bool_), lidar2img, (16, 16), self.config)
+
+    def batch(self, samples: Sequence[Any], indices: Sequence[int], epoch: int = 0,
+              points: Sequence[Any] | None = None) -> AugmentedBatch:
+        """Samples ``indices`` (their ``samples``) augmented, with their targets, made together.
+
+        Sample b's augmentation is drawn from (seed, epoch, ``indices[b]``) and its targets made by
+        the same code as a call of one sample, so ``batch(...)[b]`` equals ``self(samples[b],
+        indices[b], epoch)`` whatever else is in the batch. The samples must have the same number
+        of cameras, and the same image size after the augmentation (to stack).
+
+        Parameters
+        ----------
+        samples : sequence of SampleInfo (or SampleGeometry)
+        indices : sequence of int
+            Each sample's index in its source.
+        epoch : int
+        points : sequence, optional
+            Each sample's points, as :meth:`__call__` takes them (needed for the LiDAR kinds).
+        """
+        samples, indices = list(samples), [int(i) for i in indices]
+        if not samples or len(samples) != len(indices):
+            raise ConfigError(f"OnlineTargets.batch: expected one index per sample and at least one sample, got "
+                              f"{len(samples)} samples and {len(indices)} indices")
+        if self.needs_points and (points is None or len(points) != len(samples)):
+            raise ConfigError(f"OnlineTargets: targets {self.targets} need the sample's LiDAR points (points=)")
+        arrays = [self._sample_arrays(s) for s in samples]
+        augs = [self._draw(a.image_sizes, i, epoch) for a, i in zip(arrays, indices)]
+        size = _output_size(samples, augs)
+        cams = {a.lidar2img.shape[0] for a in arrays}
+        if len(cams) > 1:
+            raise DatasetError(f"samples {[s.token for s in samples]}: different numbers of cameras {sorted(cams)} "
+                               "in one batch")
+        box_start = np.cumsum([0] + [a.boxes.shape[0] for a in arrays], dtype=np.int64)
+        boxes = np.concatenate([a.boxes for a in arrays])
+        lidar2img, boxes = _augment_batch(augs, np.stack([a.lidar2img for a in arrays]), boxes, box_start)
+
+        config = self.config
+        if config.rule == "devkit":  # shapely: object_depth_targets' composed path, one sample at a time
+            per_sample = [object_depth_targets(boxes[box_start[b]:box_start[b + 1]], lidar2img[b], size, config,
+                                               labels=a.names, num_points=a.num_points, visibility=a.visibility)
+                          for b, a in enumerate(arrays)]
+            depth, bins, owner = (np.stack([getattr(t, k) for t in per_sample]) for k in ("depth", "bins", "owner"))
+            uv, valid, box_depth = (np.concatenate([getattr(t, k).ravel() for t in per_sample])
+                                    for k in ("boxes2d", "valid", "box_depth"))
+        else:
+            keep = np.concatenate([a.keep for a in arrays])
+            uv, valid, box_depth, depth, owner, bins = _object_targets(boxes, box_start, keep, lidar2img, size, config)
+        out_shape = config.output_shape(size)
+        maps = depth.shape
+        lidar = obj_lidar = None
+        moved: list[np.ndarray | None] = []
         if self.needs_points:
-            if points is None:
-                raise ConfigError(f"OnlineTargets: targets {self.targets} need the sample's LiDAR points (points=)")
-            if projected and "object-lidar" in self.targets:
+            lidar = np.zeros(maps, np.float32) if "lidar" in self.targets else None
+            obj_lidar = np.zeros(maps, np.float32) if "object-lidar" in self.targets else None
+            for b, (sample, aug, pts) in enumerate(zip(samples, augs, points)):
+                moved.append(self._lidar_targets(sample, aug, pts, lidar2img[b], boxes[box_start[b]:box_start[b + 1]],
+                                                 depth[b], owner[b], size, out_shape,
+                                                 None if lidar is None else lidar[b],
+                                                 None if obj_lidar is None else obj_lidar[b]))
+        return AugmentedBatch(tuple(s.token for s in samples), tuple(augs), lidar2img, boxes, box_start, size,
+                              depth, bins, owner, config, lidar, obj_lidar, uv, valid, box_depth, tuple(moved))
+
+    def _lidar_targets(self, sample: Any, aug: Augmentation, points: Any, lidar2img: np.ndarray, boxes: np.ndarray,
+                       depth: np.ndarray, owner: np.ndarray, size: tuple[int, int], out_shape: tuple,
+                       lidar_out: np.ndarray | None, object_lidar_out: np.ndarray | None) -> np.ndarray | None:
+        """One sample's LiDAR kinds into ``lidar_out`` / ``object_lidar_out`` (M, H_out, W_out); the
+        points moved to the augmented LiDAR frame (None for projected points)."""
+        from .raster import lidar_depth_map, object_lidar_depth
+
+        config = self.config
+        if points is None:
+            raise ConfigError(f"OnlineTargets: targets {self.targets} need the sample's LiDAR points (points=)")
+        if isinstance(points, Mapping):
+            if object_lidar_out is not None:
                 raise ConfigError(f"sample {sample.token!r}: the object-lidar target needs the LiDAR points in 3D "
                                   "(point-in-box tests); projected points (a store's) make the lidar target only")
-            if not projected:
-                moved = np.asarray(points, dtype=np.float64) if identity else aug.bev.apply_points(points)
-        kinds = ("objects",) if projected else self.targets
-        targets = object_depth_targets(boxes, lidar2img, size, self.config, labels=arrays.names,
-                                       num_points=arrays.num_points, visibility=arrays.visibility, points=moved,
-                                       targets=kinds)
-        if projected and self.needs_points:
-            lidar = _projected_lidar_targets(points, aug.frames, size, self.config)
-            targets = dataclasses.replace(targets, lidar_depth=lidar)
-        return AugmentedSample(sample.token, aug, lidar2img, boxes, size, targets, moved)
+            lidar_out[:] = _projected_lidar_targets(points, aug.frames, size, config)
+            return None
+        moved = np.asarray(points, dtype=np.float64) if aug.bev == _IDENTITY else aug.bev.apply_points(points)
+        if lidar_out is not None:
+            lidar_out[:] = lidar_depth_map(moved, lidar2img, size, out_shape, config.depth_min, config.depth_max)
+        if object_lidar_out is not None:
+            object_lidar_out[:] = object_lidar_depth(depth, owner, moved, boxes, lidar2img, size, out_shape,
+                                                     config.depth_min, config.depth_max)
+        return moved
+
+
+def _object_targets(boxes: np.ndarray, box_start: np.ndarray, keep: np.ndarray, lidar2img: np.ndarray,
+                    size: tuple[int, int], config: DepthConfig) -> tuple[np.ndarray, ...]:
+    """A batch's object targets in one kernel call (rules exact / corners / crossdtr): each sample's
+    are ``object_depth_targets``' fused path on its rows of ``boxes`` / ``keep`` and its ``lidar2img``.
+
+    Returns (uv, valid, box_depth) flat (sample b's block from ``M · box_start[b]``, read as
+    (M, N_b, 4) / (M, N_b)) and the (B, M, H_out, W_out) depth, owner and bins.
+    """
+    from ._kernels.constants import MODE_CODE, PIXEL_CODE, RULE_CODE
+    from ._kernels.online import batch_targets_kernel  # numba, imported on first use
+    from .targets import _discretize_constants
+
+    count, cams = lidar2img.shape[:2]
+    total = int(box_start[-1])
+    out_h, out_w, cell_h, cell_w = config.output_shape(size)
+    maps = (count, cams, out_h, out_w)
+    depth, owner, bins = np.empty(maps, np.float32), np.empty(maps, np.int32), np.empty(maps, config.bins_dtype)
+    uv, valid, box_depth = np.empty(cams * total * 4), np.empty(cams * total, np.bool_), np.empty(cams * total)
+    batch_targets_kernel(boxes, box_start, keep, lidar2img, float(size[1]), float(size[0]), RULE_CODE[config.rule],
+                         config.z_near, config.depth_filter, config.depth_min, config.depth_max,
+                         PIXEL_CODE[config.pixel], float(cell_h), float(cell_w), MODE_CODE[config.mode],
+                         _discretize_constants(config), config.num_bins, uv, valid, box_depth, depth, owner, bins)
+    return uv, valid, box_depth, depth, owner, bins
+
+
+def _output_size(samples: Sequence[Any], augs: Sequence[Augmentation]) -> tuple[int, int]:
+    """The one (H, W) of every augmented image of the samples; DatasetError naming them when sizes differ."""
+    sizes = {f.size for aug in augs for f in aug.frames}
+    if len(sizes) > 1:
+        for sample, aug in zip(samples, augs):
+            own = {f.size for f in aug.frames}
+            if len(own) > 1:
+                raise DatasetError(f"sample {sample.token!r}: cameras of different sizes {sorted(own)} after the "
+                                   "augmentation; give an image policy or image_size to bring them to one")
+        raise DatasetError(f"samples {[s.token for s in samples]}: images of different sizes {sorted(sizes)} after "
+                           "the augmentation in one batch; give an image policy or image_size to bring them to one")
+    return sizes.pop() if sizes else (1, 1)
 
 
 def _projected_lidar_targets(points: Mapping[str, np.ndarray], frames: Sequence[CameraFrame],

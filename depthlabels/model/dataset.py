@@ -143,6 +143,11 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
     augmentation drawn from (seed, epoch, i): the same in every worker process), with the camera
     images warped by the same frames (flips and rotations included).
 
+    A DataLoader with a ``batch_size`` fetches a whole batch with one call (torch's
+    ``__getitems__``): :meth:`OnlineTargets.batch <depthlabels.training.OnlineTargets.batch>`
+    makes every sample's targets in one kernel call and the arrays come stacked, so
+    :func:`collate_targets` has nothing left to stack. The items are the same as ``data[i]``'s.
+
     Parameters
     ----------
     source : depthlabels.training.DatasetSource or StoreSource
@@ -164,8 +169,9 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
     ``object_lidar_depth`` float32 for those kinds; ``bev`` float32 (3, 3), the BEV transform
     (original → augmented LiDAR frame); with ``images``, ``images`` float32 (N, 3, H, W).
 
-    Call :meth:`set_epoch` before each epoch for new draws (DataLoader workers copy the dataset
-    when an epoch starts, unless ``persistent_workers=True``).
+    Call :meth:`set_epoch` before each epoch for new draws. The epoch lives in shared memory, so
+    worker processes see it too when they persist between epochs (``persistent_workers=True``,
+    which saves starting the workers every epoch).
     """
 
     def __init__(
@@ -178,9 +184,7 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         mean: Sequence[float] = (0.0, 0.0, 0.0),
         std: Sequence[float] = (1.0, 1.0, 1.0),
     ) -> None:
-        from ..training import OnlineTargets
-
-        from ..training import StoreSource
+        from ..training import OnlineTargets, StoreSource
 
         if not isinstance(targets, OnlineTargets):
             raise ConfigError(f"OnlineTargetsDataset: targets must be an OnlineTargets, got {type(targets).__name__}")
@@ -193,54 +197,167 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         self.transform = transform
         self.mean = np.asarray(mean, dtype=np.float32).reshape(3, 1, 1)
         self.std = np.asarray(std, dtype=np.float32).reshape(3, 1, 1)
-        self.epoch = 0
+        self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()  # seen by persistent workers
+        targets.load_kernels()  # before a DataLoader forks its workers: they inherit them
+
+    @property
+    def epoch(self) -> int:
+        """The epoch whose augmentations are drawn (:meth:`set_epoch`)."""
+        return int(self._epoch)
 
     def set_epoch(self, epoch: int) -> None:
-        """Draw the augmentations of ``epoch`` from now on."""
-        self.epoch = int(epoch)
+        """Draw the augmentations of ``epoch`` from now on (in this process and in its DataLoader workers)."""
+        self._epoch.fill_(int(epoch))
 
     def __len__(self) -> int:
         return len(self.source)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        sample = self.source[index]
-        points = self.source.points(index) if self.targets.needs_points else None
-        got = self.targets(sample, index, self.epoch, points)
-        t = got.targets
-        item: dict[str, Any] = {
-            "token": got.token,
-            "lidar2img": got.lidar2img.astype(np.float32),
-            "bins": t.bins.astype(np.int64),
-            "fg": t.fg,
-            "depth": t.depth,
-            "bev": got.augmentation.bev.matrix.astype(np.float32),
-        }
-        for name in ("lidar_depth", "object_lidar_depth"):
-            if getattr(t, name) is not None:
-                item[name] = getattr(t, name)
-        if self.images:
-            pixels = []
-            for cam, frame in zip(sample.cameras, got.augmentation.frames):
-                image = read_image(cam.filename)
-                if image.shape[:2] != cam.image_size:
-                    raise DatasetError(f"{cam.filename}: image is {image.shape[1]}x{image.shape[0]} pixels, "
-                                       f"sample {sample.token!r} says {cam.width}x{cam.height}")
-                pixels.append(frame.warp(image))
-            stacked = np.stack(pixels).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
-            item["images"] = (stacked - self.mean) / self.std
+        item = {k: v[0] for k, v in self._arrays([index]).items()}  # a batch of one
         if self.transform is not None:
             item = self.transform(item)
         return {k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
                 for k, v in item.items()}
 
+    def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Any]]:
+        """The items of a batch, made together (torch's batched fetch): a list of item dicts that
+        also holds the stacked batch, which :func:`collate_targets` returns as it is."""
+        if self.transform is not None:  # a transform of each item dict: items one by one
+            return [self[i] for i in indices]
+        batch = {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v)
+                 for k, v in self._arrays(indices).items()}
+        return _CollatedItems(batch)
+
+    def _arrays(self, indices: Sequence[int]) -> dict[str, Any]:
+        """The items of ``indices`` as stacked numpy arrays (a leading B axis) and a list of tokens."""
+        indices = [int(i) for i in indices]
+        samples = [self.source[i] for i in indices]
+        points = [self.source.points(i) for i in indices] if self.targets.needs_points else None
+        got = self.targets.batch(samples, indices, self.epoch, points)
+        out: dict[str, Any] = {
+            "token": list(got.tokens),
+            "lidar2img": got.lidar2img.astype(np.float32),
+            "bins": got.bins.astype(np.int64),
+            "fg": got.fg,
+            "depth": got.depth,
+            "bev": np.stack([aug.bev.matrix for aug in got.augmentations]).astype(np.float32),
+        }
+        if got.lidar_depth is not None:
+            out["lidar_depth"] = got.lidar_depth
+        if got.object_lidar_depth is not None:
+            out["object_lidar_depth"] = got.object_lidar_depth
+        if self.images:
+            out["images"] = np.stack([self._images(s, aug) for s, aug in zip(samples, got.augmentations)])
+        return out
+
+    def _images(self, sample: Any, augmentation: Any) -> np.ndarray:
+        """(N, 3, H, W) float32: the sample's camera images warped by their frames, normalised."""
+        pixels = []
+        for cam, frame in zip(sample.cameras, augmentation.frames):
+            image = read_image(cam.filename)
+            if image.shape[:2] != cam.image_size:
+                raise DatasetError(f"{cam.filename}: image is {image.shape[1]}x{image.shape[0]} pixels, "
+                                   f"sample {sample.token!r} says {cam.width}x{cam.height}")
+            pixels.append(frame.warp(image))
+        stacked = np.stack(pixels).transpose(0, 3, 1, 2).astype(np.float32) / 255.0
+        return (stacked - self.mean) / self.std
+
+
+class _CollatedItems(list):
+    """The item dicts of one batch made together, holding the stacked batch too.
+
+    As a list it is what torch's ``__getitems__`` returns: each item is a dict of views into the
+    batch's tensors, so any collate function works; :func:`collate_targets`
+    takes :attr:`batch` as it is.
+    """
+
+    def __init__(self, batch: dict[str, Any]) -> None:
+        self.batch = batch
+        tensors = {k: torch.unbind(v) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+        super().__init__({k: (tensors[k][b] if k in tensors else v[b]) for k, v in batch.items()}
+                         for b in range(len(batch["token"])))
+
+
+#: Batches up to this size (bytes of their tensors) go from a DataLoader worker as bytes through its
+#: pipe; larger ones (images) through shared memory, torch's way.
+_PIPE_BYTES = 4 << 20
+
+
+class _TargetsBatch(dict):
+    """The dict :func:`collate_targets` makes, which a DataLoader worker sends cheaply when small.
+
+    torch moves each tensor of a worker's batch through its own shared-memory file and passes
+    its descriptor to the main process (~0.1 ms a tensor on each side): for the few small arrays
+    of a targets-only batch (~0.6 MB at batch 8, stride 16) that costs more than making the
+    targets. Pickled (which is how a batch leaves a worker), a small batch becomes numpy arrays
+    copied through the pipe — an int64 array in the narrowest integer type that holds its values
+    (``bins``: uint8, an eighth of the bytes) — and tensors of the same dtypes again on arrival.
+    """
+
+    def __reduce__(self):
+        wire = getattr(self, "wire", None)
+        if wire is None:
+            wire = self.wire = self._wire()
+        return (_TargetsBatch, (dict(self),)) if wire is False else (_batch_from_wire, (wire,))
+
+    def _wire(self) -> dict[str, Any] | bool:
+        """What a worker sends: numpy arrays (int64 ones narrowed), or False for torch's shared memory."""
+        tensors = [v for v in self.values() if isinstance(v, torch.Tensor)]
+        if sum(v.nbytes for v in tensors) > _PIPE_BYTES or any(v.device.type != "cpu" or v.requires_grad
+                                                               for v in tensors):
+            return False
+        return {k: (_to_wire(v) if isinstance(v, torch.Tensor) else v) for k, v in self.items()}
+
+    def prepare(self) -> _TargetsBatch:
+        """In a DataLoader worker: make the wire form now, in the worker's thread, rather than in the
+        queue's feeder thread (which pickles while holding the GIL the worker needs)."""
+        if torch.utils.data.get_worker_info() is not None:
+            self.wire = self._wire()
+        return self
+
+
+def _to_wire(tensor: torch.Tensor) -> np.ndarray | _Narrowed:
+    """A tensor's numpy array; an int64 one narrowed to uint8 / int16 when its values fit."""
+    array = tensor.numpy()
+    if array.dtype == np.int64 and array.size:
+        lo, hi = int(array.min()), int(array.max())
+        for narrow in (np.uint8, np.int16):
+            info = np.iinfo(narrow)
+            if info.min <= lo and hi <= info.max:
+                return _Narrowed(array.astype(narrow))
+    return array
+
+
+class _Narrowed:
+    """An int64 array sent in a narrower integer type."""
+
+    def __init__(self, array: np.ndarray) -> None:
+        self.array = array
+
+
+def _batch_from_wire(arrays: dict[str, Any]) -> _TargetsBatch:
+    out = _TargetsBatch()
+    for key, value in arrays.items():
+        if isinstance(value, _Narrowed):
+            value = value.array.astype(np.int64)
+        out[key] = torch.from_numpy(value) if isinstance(value, np.ndarray) else value
+    return out
+
 
 def collate_targets(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Stack items of :class:`DepthTargetsDataset` / :class:`OnlineTargetsDataset` into a batch (tensors gain a
-    leading B axis; other values become lists)."""
+    leading B axis; other values become lists).
+
+    A batch :class:`OnlineTargetsDataset` made together comes back as it was made (the same
+    tensors). The result is a dict that a DataLoader worker sends to the main process through its
+    pipe when it is small (no images), which is much cheaper than torch's shared memory for it.
+    """
+    if isinstance(items, _CollatedItems):
+        return _TargetsBatch(items.batch).prepare()
     if not items:
         raise ConfigError("collate_targets: no items to collate")
-    out: dict[str, Any] = {}
+    out = _TargetsBatch()
     for key in items[0]:
         values = [item[key] for item in items]
         out[key] = torch.stack(values) if isinstance(values[0], torch.Tensor) else list(values)
-    return out
+    return out.prepare()
