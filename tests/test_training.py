@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import types
 
@@ -294,3 +295,95 @@ def test_store_lidar_targets_through_the_torch_dataset_and_refusals(lidar_store)
     both = OnlineTargets(source.store.config, POLICY, targets=("objects", "object-lidar"))
     with pytest.raises(dl.ConfigError, match="object-lidar target needs the LiDAR points in 3D"):
         both(source[0], 0, points=source.points(0))
+
+
+# -- batches: OnlineTargets.batch equals one call per sample ------------------------------------------
+@pytest.fixture(scope="module")
+def lidar_source(tmp_path_factory):
+    """Five synthetic samples with LiDAR files, through the tables."""
+    from depthlabels.data.synth import write_synthetic_dataset
+
+    root = write_synthetic_dataset(tmp_path_factory.mktemp("online_batch") / "root", scenes=1, samples=5, seed=6,
+                                   lidar=True, sweeps=0, results=False)
+    source = DatasetSource.from_tables(root, "v1.0-mini", min_points=None)
+    return source, [source.points(i) for i in range(len(source))]
+
+
+def _assert_same_sample(a, b, where):
+    assert a.token == b.token and a.augmentation == b.augmentation, where
+    for name in ("lidar2img", "boxes", "points"):
+        if getattr(a, name) is None:
+            assert getattr(b, name) is None, (where, name)
+        else:
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{where} {name}")
+    for name in ("depth", "bins", "owner", "boxes2d", "valid", "box_depth", "lidar_depth", "object_lidar_depth"):
+        x, y = getattr(a.targets, name), getattr(b.targets, name)
+        assert (x is None) == (y is None), (where, name)
+        if x is not None:
+            assert x.dtype == y.dtype, (where, name)
+            np.testing.assert_array_equal(x, y, err_msg=f"{where} {name}")
+
+
+@pytest.mark.parametrize("rule", ["exact", "devkit"])
+def test_a_batch_equals_one_call_per_sample_whatever_its_composition(lidar_source, rule):
+    """Bit for bit, the LiDAR kinds included: a sample's targets do not depend on what else is in its
+    batch, nor on its place in it (the fused kernel's path and devkit's per-sample path)."""
+    source, points = lidar_source
+    online = OnlineTargets(dl.DepthConfig(stride=16, rule=rule), POLICY, BEVAugConfig.preset("bevdet"),
+                           targets=KINDS, seed=11)
+    singles = {i: online(source[i], i, epoch=2, points=points[i]) for i in range(len(source))}
+    for order in ([0, 1, 2, 3, 4], [4, 2, 0], [3], [1, 1, 4]):
+        got = online.batch([source[i] for i in order], order, epoch=2, points=[points[i] for i in order])
+        assert len(got) == len(order) and got.depth.shape[0] == len(order)
+        for b, i in enumerate(order):
+            _assert_same_sample(got[b], singles[i], (rule, order, b))
+        np.testing.assert_array_equal(got.fg, got.owner >= 0)
+    assert sum(s.targets.fg.sum() for s in singles.values()) > 100 and any(s.targets.lidar_depth.any()
+                                                                         for s in singles.values())
+
+
+def test_online_targets_are_object_depth_targets_of_their_own_arrays(lidar_source):
+    """The exactness the training path promises: each sample's targets are object_depth_targets of the
+    boxes and lidar2img it returns (bit for bit), and those are the augmentation's (the kernel's
+    composition against the numpy formulas), drawn from the sample's own stream."""
+    from depthlabels.augment import sample_rng
+
+    source, points = lidar_source
+    config = dl.DepthConfig(stride=16)
+    online = OnlineTargets(config, POLICY, BEVAugConfig.preset("bevdet"), targets=KINDS, seed=2)
+    got = online.batch(list(source.samples), range(len(source)), epoch=1, points=points)
+    moved_any = False
+    for i, sample in enumerate(source.samples):
+        one = got[i]
+        rng = sample_rng(2, i, 1)  # the stream of (seed, epoch, index): image draws first, then the BEV's
+        frames = POLICY.sample_cameras([c.image_size for c in sample.cameras], rng)
+        assert one.augmentation == online.augmentation(sample, i, epoch=1)
+        assert one.augmentation.frames == tuple(frames) and one.augmentation.bev == BEVAugConfig.preset("bevdet").sample(rng)
+        bev = one.augmentation.bev
+        moved_any |= bev != BEVTransform()
+        cams = bev.apply_lidar2img(np.stack([apply_image_aug(c.lidar2img, f.matrix) for c, f in zip(sample.cameras, frames)]))
+        np.testing.assert_allclose(one.lidar2img, cams, rtol=1e-12, atol=1e-9)
+        np.testing.assert_array_equal(one.lidar2img, one.augmentation.lidar2img(sample.lidar2img))
+        np.testing.assert_allclose(one.boxes, bev.apply_boxes(sample.gt.boxes), rtol=1e-12, atol=1e-12)
+        expect = dl.object_depth_targets(one.boxes, one.lidar2img, one.image_size, config,
+                                         labels=sample.gt.detection_name, num_points=sample.gt.num_points,
+                                         visibility=sample.gt.visibility, points=one.points, targets=KINDS)
+        for name in ("depth", "bins", "owner", "boxes2d", "valid", "box_depth", "lidar_depth", "object_lidar_depth"):
+            np.testing.assert_array_equal(getattr(one.targets, name), getattr(expect, name), err_msg=f"{i} {name}")
+    assert moved_any
+
+
+def test_batch_refusals(lidar_source):
+    source, points = lidar_source
+    online = OnlineTargets(dl.DepthConfig(stride=16), POLICY)
+    with pytest.raises(dl.ConfigError, match="one index per sample"):
+        online.batch([source[0], source[1]], [0])
+    with pytest.raises(dl.ConfigError, match="at least one sample"):
+        online.batch([], [])
+    with pytest.raises(dl.ConfigError, match="points"):
+        OnlineTargets(dl.DepthConfig(stride=16), POLICY, targets=KINDS).batch([source[0]], [0])
+    fixed = OnlineTargets(dl.DepthConfig(stride=16))  # no policy: every sample keeps its own image size
+    small = dataclasses.replace(source[1], cameras=tuple(dataclasses.replace(c, width=800, height=450)
+                                                         for c in source[1].cameras))
+    with pytest.raises(dl.DatasetError, match="different sizes"):
+        fixed.batch([source[0], small], [0, 1])

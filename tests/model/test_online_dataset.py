@@ -68,3 +68,69 @@ def test_lidar_kinds_read_the_points(synth_root, tmp_path):
     assert item["lidar_depth"].shape == item["depth"].shape and bool((item["lidar_depth"] > 0).any())
     with pytest.raises(dl.ConfigError, match="OnlineTargets"):
         OnlineTargetsDataset(source, CONFIG)
+
+
+def _rows_equal_items(batch, items):
+    assert batch["token"] == [it["token"] for it in items]
+    for key, value in items[0].items():
+        if isinstance(value, torch.Tensor):
+            assert batch[key].dtype == value.dtype, key
+            assert torch.equal(batch[key], torch.stack([it[key] for it in items])), key
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_loader_batches_are_the_items_whatever_the_batch_size_and_workers(source, workers):
+    """A DataLoader's batch (fetched whole, __getitems__) holds exactly the items data[i] gives one by one,
+    for any batch size, order and worker count; torch's default collate of the same fetch agrees."""
+    online = OnlineTargets(CONFIG, POLICY, BEVAugConfig.preset("bevdet"), seed=3)
+    data = OnlineTargetsDataset(source, online, images=False)
+    order = [13, 2, 7, 7, 19, 0, 5, 11, 3, 8, 1]
+    items = {i: data[i] for i in set(order)}
+    for batch_size in (1, 4, 5):
+        loader = torch.utils.data.DataLoader(data, batch_size=batch_size, sampler=order, num_workers=workers,
+                                             collate_fn=collate_targets)
+        batches = list(loader)
+        assert len(batches) == -(-len(order) // batch_size)
+        for k, batch in zip(range(0, len(order), batch_size), batches):
+            _rows_equal_items(batch, [items[i] for i in order[k:k + batch_size]])
+    default = next(iter(torch.utils.data.DataLoader(data, batch_size=4, sampler=order)))  # torch's default_collate
+    _rows_equal_items(default, [items[i] for i in order[:4]])
+
+
+def test_set_epoch_reaches_persistent_workers(source):
+    """The epoch lives in shared memory: workers that persist between epochs draw the new epoch's
+    augmentations (a plain attribute would stay at the epoch the workers were started in)."""
+    online = OnlineTargets(CONFIG, POLICY, BEVAugConfig.preset("bevdet"), seed=5)
+    data = OnlineTargetsDataset(source, online, images=False)
+    loader = torch.utils.data.DataLoader(data, batch_size=4, num_workers=2, persistent_workers=True,
+                                         collate_fn=collate_targets)
+    epochs = []
+    for epoch in (0, 1):
+        data.set_epoch(epoch)
+        epochs.append(torch.cat([b["lidar2img"] for b in loader]))
+    assert not torch.equal(epochs[0], epochs[1])
+    for epoch, got in enumerate(epochs):
+        data.set_epoch(epoch)
+        assert torch.equal(got, torch.stack([data[i]["lidar2img"] for i in range(len(data))])), epoch
+
+
+def test_a_batch_pickles_as_it_was():
+    """What a worker sends (pickled through its pipe): the same values and dtypes back, int64 arrays
+    narrowed on the way whatever their range; a batch of large tensors goes torch's shared-memory way."""
+    import pickle
+
+    from depthlabels.model.dataset import _PIPE_BYTES, _batch_from_wire
+
+    for top in (16, 300, 70000):  # uint8, int16, no narrower type
+        bins = torch.arange(2 * 6 * 4 * 5, dtype=torch.int64).reshape(2, 6, 4, 5) % (top + 1)
+        batch = collate_targets([{"token": "a", "bins": bins[0], "fg": bins[0] > 3, "depth": bins[0].float()},
+                                 {"token": "b", "bins": bins[1], "fg": bins[1] > 3, "depth": bins[1].float()}])
+        reduced = batch.__reduce__()
+        assert reduced[0] is _batch_from_wire
+        back = pickle.loads(pickle.dumps(batch))
+        assert back["token"] == ["a", "b"] and set(back) == set(batch)
+        for key in ("bins", "fg", "depth"):
+            assert back[key].dtype == batch[key].dtype and torch.equal(back[key], batch[key]), (top, key)
+    big = collate_targets([{"token": "a", "images": torch.zeros(_PIPE_BYTES // 4 + 1)}])
+    assert big.__reduce__()[0] is not _batch_from_wire
+    assert torch.equal(pickle.loads(pickle.dumps(big))["images"], big["images"])
