@@ -2,9 +2,9 @@
 
 The cache (``depthlabels precompute``) holds targets for one fixed camera frame; training with
 PETR's / BEVDet's random resize, crop, flip and rotation (and BEV rotation, scale and flip) needs
-targets of the frame each sample was actually augmented to. They are cheap to make per sample
-(object targets at stride 16 for 6 cameras take ~0.05 ms, ~0.3 ms with the draws), so this module
-makes them online:
+targets of the frame each sample was actually augmented to. They are cheap to make (object
+targets at stride 16 for 6 cameras take ~0.03 ms a sample, ~0.1 ms with the draws when a batch is
+made at once), so this module makes them online:
 
 * a source: :class:`DatasetSource` — a dataset's samples through the data readers (nuScenes tables
   or an mmdet3d / BEVDet / PETR info pkl), held in memory as
@@ -14,7 +14,9 @@ makes them online:
 * :class:`OnlineTargets` — draws the augmentation of (seed, epoch, sample) (an
   :class:`~depthlabels.augment.ImageAugConfig` per camera frame, a
   :class:`~depthlabels.augment.BEVAugConfig` for the LiDAR frame) and makes the targets:
-  exactly ``object_depth_targets`` on the augmented boxes, ``lidar2img`` and points;
+  exactly ``object_depth_targets`` on the augmented boxes, ``lidar2img`` and points; one sample a
+  call, or a batch (:meth:`OnlineTargets.batch`, two kernel calls for all its samples, each
+  sample's result the same as its own call's);
 * :class:`DepthTargetsTransform` — the same as an mmdet3d pipeline step: a plain callable on a
   results dict, placed after the image augmentation, that adds the targets. It registers itself
   with mmdet3d's ``TRANSFORMS`` (or mmdet's ``PIPELINES``) registry when those import, and never

@@ -213,7 +213,7 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         return len(self.source)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        item = {k: v[0] for k, v in self._arrays([index]).items()}  # a batch of one
+        item = {k: v[0] for k, v in self._arrays([index])[0].items()}  # a batch of one
         if self.transform is not None:
             item = self.transform(item)
         return {k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
@@ -224,12 +224,13 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         also holds the stacked batch, which :func:`collate_targets` returns as it is."""
         if self.transform is not None:  # a transform of each item dict: items one by one
             return [self[i] for i in indices]
-        batch = {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v)
-                 for k, v in self._arrays(indices).items()}
-        return _CollatedItems(batch)
+        arrays, narrow = self._arrays(indices)
+        batch = {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v) for k, v in arrays.items()}
+        return _CollatedItems(batch, narrow)
 
-    def _arrays(self, indices: Sequence[int]) -> dict[str, Any]:
-        """The items of ``indices`` as stacked numpy arrays (a leading B axis) and a list of tokens."""
+    def _arrays(self, indices: Sequence[int]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The items of ``indices`` as stacked numpy arrays (a leading B axis) and a list of tokens; and
+        the int64 arrays among them in the targets' own narrower dtype (what a worker sends)."""
         indices = [int(i) for i in indices]
         samples = [self.source[i] for i in indices]
         points = [self.source.points(i) for i in indices] if self.targets.needs_points else None
@@ -248,7 +249,7 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
             out["object_lidar_depth"] = got.object_lidar_depth
         if self.images:
             out["images"] = np.stack([self._images(s, aug) for s, aug in zip(samples, got.augmentations)])
-        return out
+        return out, {"bins": got.bins}
 
     def _images(self, sample: Any, augmentation: Any) -> np.ndarray:
         """(N, 3, H, W) float32: the sample's camera images warped by their frames, normalised."""
@@ -271,8 +272,9 @@ class _CollatedItems(list):
     takes :attr:`batch` as it is.
     """
 
-    def __init__(self, batch: dict[str, Any]) -> None:
+    def __init__(self, batch: dict[str, Any], narrow: dict[str, np.ndarray] | None = None) -> None:
         self.batch = batch
+        self.narrow = narrow or {}
         tensors = {k: torch.unbind(v) for k, v in batch.items() if isinstance(v, torch.Tensor)}
         super().__init__({k: (tensors[k][b] if k in tensors else v[b]) for k, v in batch.items()}
                          for b in range(len(batch["token"])))
@@ -300,13 +302,18 @@ class _TargetsBatch(dict):
             wire = self.wire = self._wire()
         return (_TargetsBatch, (dict(self),)) if wire is False else (_batch_from_wire, (wire,))
 
+    def __init__(self, *args: Any, narrow: Mapping[str, np.ndarray] | None = None, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.narrow = dict(narrow or {})  # int64 tensors' values in a narrower dtype, when known
+
     def _wire(self) -> dict[str, Any] | bool:
         """What a worker sends: numpy arrays (int64 ones narrowed), or False for torch's shared memory."""
         tensors = [v for v in self.values() if isinstance(v, torch.Tensor)]
         if sum(v.nbytes for v in tensors) > _PIPE_BYTES or any(v.device.type != "cpu" or v.requires_grad
                                                                for v in tensors):
             return False
-        return {k: (_to_wire(v) if isinstance(v, torch.Tensor) else v) for k, v in self.items()}
+        return {k: (_Narrowed(self.narrow[k]) if k in self.narrow else _to_wire(v)) if isinstance(v, torch.Tensor)
+                else v for k, v in self.items()}
 
     def prepare(self) -> _TargetsBatch:
         """In a DataLoader worker: make the wire form now, in the worker's thread, rather than in the
@@ -353,7 +360,7 @@ def collate_targets(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     pipe when it is small (no images), which is much cheaper than torch's shared memory for it.
     """
     if isinstance(items, _CollatedItems):
-        return _TargetsBatch(items.batch).prepare()
+        return _TargetsBatch(items.batch, narrow=items.narrow).prepare()
     if not items:
         raise ConfigError("collate_targets: no items to collate")
     out = _TargetsBatch()
