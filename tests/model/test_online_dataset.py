@@ -134,3 +134,32 @@ def test_a_batch_pickles_as_it_was():
     big = collate_targets([{"token": "a", "images": torch.zeros(_PIPE_BYTES // 4 + 1)}])
     assert big.__reduce__()[0] is not _batch_from_wire
     assert torch.equal(pickle.loads(pickle.dumps(big))["images"], big["images"])
+
+
+_FRESH = """
+import sys
+import depthlabels as dl
+from depthlabels.augment import BEVAugConfig, ImageAugConfig
+from depthlabels.model import OnlineTargetsDataset, collate_targets
+from depthlabels.training import DatasetSource, OnlineTargets
+from depthlabels._kernels.online import augment_kernel, batch_targets_kernel
+source = DatasetSource.from_tables(sys.argv[1], "v1.0-mini")
+policy = ImageAugConfig(final_dim=(64, 176), resize_lim=(0.1, 0.13), rot_lim=(-8.0, 8.0), rand_flip=True)
+for config in (dl.DepthConfig(stride=8, num_bins=16), dl.DepthConfig(stride=16, num_bins=300)):  # uint8, int16 bins
+    online = OnlineTargets(config, policy, BEVAugConfig.preset("bevdet"), seed=1)
+    data = OnlineTargetsDataset(source, online, images=False)
+    loaded = [set(k.signatures) for k in (augment_kernel, batch_targets_kernel)]
+    collate_targets(data.__getitems__([0, 3, 4]))
+    print(all(loaded), [set(k.signatures) for k in (augment_kernel, batch_targets_kernel)] == loaded)
+"""
+
+
+def test_the_dataset_loads_the_kernels_its_batches_call(synth_root):
+    """Made (before a DataLoader forks its workers), the dataset has loaded the kernels with the very
+    types its batches pass: the workers inherit them, and compile or load nothing on their first
+    batch. In a fresh process, where nothing else has called the kernels."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _FRESH, str(synth_root)], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "True"] * 2, out.stdout + out.stderr
