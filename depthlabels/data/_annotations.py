@@ -25,6 +25,7 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from ..errors import ConfigError
 from ._tables import SampleAnnotation, decode_chunks, record_error
 
 __all__ = ["AnnotationColumns"]
@@ -35,7 +36,17 @@ _WIDTHS = {"translation": 3, "size": 3, "rotation": 4}
 
 def _encoded(tokens: Sequence[str]) -> np.ndarray:
     """Tokens as a fixed-width bytes array (UTF-8; numpy strips trailing NULs, tokens have none)."""
-    return np.array([t.encode() for t in tokens], dtype=bytes) if tokens else np.zeros(0, dtype="S1")
+    if not tokens:
+        return np.zeros(0, dtype="S1")
+    lengths = np.fromiter(map(len, tokens), dtype=np.int64, count=len(tokens))
+    width = int(lengths.max())
+    joined = "".join(tokens)
+    if width and joined.isascii() and ((lengths == width) | (lengths == 0)).all():
+        # one length (nuScenes: 32 hex digits) or empty (a link to none): one join, no bytes per token
+        out = np.zeros(len(tokens), dtype=f"S{width}")
+        out[lengths == width] = np.frombuffer(joined.encode("ascii"), dtype=f"S{width}")
+        return out
+    return np.array([t.encode() for t in tokens], dtype=bytes)
 
 
 class AnnotationColumns:
@@ -84,6 +95,7 @@ class AnnotationColumns:
             size = 0
         parts = _Growing(size // 200 + 1024)
         self._odd: dict[int, dict[str, Any]] = {}  # row -> fields the columns cannot hold
+        self._attribute_tuples: dict[tuple, int] | None = None
         first = 0
         for records in decode_chunks(path, "sample_annotation", SampleAnnotation):
             self._add(records, first, parts, lookups)
@@ -100,18 +112,18 @@ class AnnotationColumns:
             raise record_error(self.path, bad.token, field, f"points to {target} {getattr(bad, field)!r}, which "
                                f"is not in {target}.json") from None
 
-    def _add(self, records: list, first: int, parts: "_Growing", lookups: dict[str, dict]) -> None:
-        n = len(records)
-        tokens = list(map(attrgetter("token"), records))
-        parts.append("token", _encoded(tokens))
-        parts.append("hash", np.fromiter(map(hash, tokens), dtype=np.int64, count=n))
-        parts.append("sample", self._rows(records, "sample_token", lookups["sample_token"], "sample"))
-        parts.append("instance", self._rows(records, "instance_token", lookups["instance_token"], "instance"))
-        parts.append("visibility", self._rows(records, "visibility_token", lookups["visibility_token"],
-                                              "visibility"))
-        attributes = lookups["attribute_tokens"]
-        attribute = np.full(n, -1, dtype=np.int32)
-        for i, tokens in enumerate(map(attrgetter("attribute_tokens"), records)):
+    def _attributes(self, records: list, first: int, attributes: dict[str, int]) -> np.ndarray:
+        """(n,) int32 row of each record's first attribute (-1: none); several are kept beside."""
+        values = list(map(attrgetter("attribute_tokens"), records))
+        if self._attribute_tuples is None:  # () and the one-attribute tuples: one lookup per record
+            self._attribute_tuples = {(token,): row for token, row in attributes.items()}
+            self._attribute_tuples[()] = -1
+        try:
+            return np.fromiter(map(self._attribute_tuples.__getitem__, values), dtype=np.int32, count=len(values))
+        except KeyError:  # several attributes, or a dangling one: record by record
+            pass
+        attribute = np.full(len(values), -1, dtype=np.int32)
+        for i, tokens in enumerate(values):
             if not tokens:
                 continue
             for token in tokens:
@@ -121,7 +133,18 @@ class AnnotationColumns:
             attribute[i] = attributes[tokens[0]]
             if len(tokens) > 1:
                 self._odd.setdefault(first + i, {})["attribute_tokens"] = tokens
-        parts.append("attribute", attribute)
+        return attribute
+
+    def _add(self, records: list, first: int, parts: "_Growing", lookups: dict[str, dict]) -> None:
+        n = len(records)
+        tokens = list(map(attrgetter("token"), records))
+        parts.append("token", _encoded(tokens))
+        parts.append("hash", np.fromiter(map(hash, tokens), dtype=np.int64, count=n))
+        parts.append("sample", self._rows(records, "sample_token", lookups["sample_token"], "sample"))
+        parts.append("instance", self._rows(records, "instance_token", lookups["instance_token"], "instance"))
+        parts.append("visibility", self._rows(records, "visibility_token", lookups["visibility_token"],
+                                              "visibility"))
+        parts.append("attribute", self._attributes(records, first, lookups["attribute_tokens"]))
         for column in ("prev", "next"):
             links = list(map(attrgetter(column), records))
             parts.append(f"{column}_token", _encoded(links))
@@ -203,6 +226,17 @@ class AnnotationColumns:
                     break
                 j += 1
         return out
+
+    def irregular(self, field: str) -> np.ndarray:
+        """(K,) int64 rows, ascending, whose ``field`` the columns cannot hold.
+
+        ``field`` is ``"translation"``, ``"size"`` or ``"rotation"`` (a value of another length:
+        the column's row is NaN) or ``"attribute_tokens"`` (more than one: the column holds the
+        first). :meth:`record` gives the file's value.
+        """
+        if field not in (*_WIDTHS, "attribute_tokens"):
+            raise ConfigError(f"irregular: field {field!r}: expected one of {[*_WIDTHS, 'attribute_tokens']}")
+        return np.array(sorted(row for row, odd in self._odd.items() if field in odd), dtype=np.int64)
 
     def row(self, token: str) -> int:
         """Row of ``token``; -1 when absent."""

@@ -3,7 +3,7 @@
 The pipeline (one module each): :mod:`.config` (settings and class rules), :mod:`.containers`
 (the box and ground-truth arrays), :mod:`.loaders` (results JSON → arrays, validated),
 :mod:`.oddities` (what the devkit accepts but looks wrong: warnings, or errors with ``strict``),
-:mod:`.groundtruth` (GT from the tables, decoded by :mod:`.annotation_columns`), :mod:`.gt_json`
+:mod:`.groundtruth` (GT from the tables' annotation columns), :mod:`.gt_json`
 (the table-free GT file), :mod:`.filters` (class range, zero points, bike racks),
 :mod:`.matching` (numba greedy matching), :mod:`.metrics` (PR curves, AP, TP errors, NDS),
 :mod:`.driver` (``evaluate``: a file, a results dict or arrays), :mod:`.metric`

@@ -6,7 +6,8 @@ classes in annotation order (category mapping, the single attribute, velocity by
 ``box_velocity``, ``num_pts = num_lidar_pts + num_radar_pts``), the translation of the
 LIDAR_TOP keyframe's ego pose, and the sample's ``static_object.bicycle_rack`` boxes; plus,
 for the ray analysis and the convention check, the LiDAR → global transform and the cameras'
-optical centres. The annotations are decoded column-wise (:mod:`.annotation_columns`); the
+optical centres. The annotations are read from the reader's columns
+(:meth:`~depthlabels.data.NuScenesTables.annotation_columns`), never as records; the
 table-free file that stores the result is :mod:`.gt_json`.
 """
 
@@ -18,14 +19,19 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..data.nuscenes import TABLE_NAMES
+from ..data.categories import ATTRIBUTE_NAMES, CATEGORY_TO_DETECTION, DETECTION_CLASSES
+from ..data.gt_rules import box_velocities
+from ..data.nuscenes import record_error
 from ..errors import DatasetError
 from ._bulk import gc_paused
-from .oddities import EvalInputWarning
-from .annotation_columns import RACK, Annotation, AnnotationColumns, velocities
+from .config import BIKE_RACK_CATEGORY
 from .containers import EvalBoxes, GroundTruth
+from .oddities import EvalInputWarning
 
-__all__ = ["gt_from_tables", "load_gt", "EVAL_TABLES"]
+__all__ = ["gt_from_tables", "load_gt"]
+
+#: Category code of an annotation: its detection class index, or one of these.
+_OTHER, _RACK = -1, -2
 
 
 def _rigid(records: list[Any]) -> tuple[np.ndarray, np.ndarray]:
@@ -39,12 +45,6 @@ def _rigid(records: list[Any]) -> tuple[np.ndarray, np.ndarray]:
     return quaternion_to_rotation(q), t
 
 
-
-#: What the evaluation loads through the reader: every table but ``sample_annotation``, which
-#: it decodes itself, column-wise (:class:`~.annotation_columns.AnnotationColumns`).
-EVAL_TABLES = tuple(name for name in TABLE_NAMES if name != "sample_annotation")
-
-
 def gt_from_tables(tables, split: str | Path | Sequence[str] | None = None, *,
                    cameras: bool = True, strict: bool = False) -> GroundTruth:
     """Ground truth of a split from a :class:`depthlabels.data.NuScenesTables`.
@@ -52,9 +52,7 @@ def gt_from_tables(tables, split: str | Path | Sequence[str] | None = None, *,
     Parameters
     ----------
     tables : NuScenesTables
-        The loaded tables. When loaded without ``sample_annotation`` (``tables=EVAL_TABLES``,
-        as :func:`load_gt` does), that table is decoded here, column-wise, from
-        ``tables.table_path("sample_annotation")``.
+        The loaded tables (``sample_annotation`` among them).
     split : str, Path, sequence of str or None
         What ``tables.sample_tokens`` accepts (a split name, a split file, tokens); None = all.
     cameras : bool
@@ -67,9 +65,9 @@ def gt_from_tables(tables, split: str | Path | Sequence[str] | None = None, *,
     Raises
     ------
     DatasetError
-        An annotation with more than one attribute (the devkit refuses it too), or a sample
-        without a LiDAR keyframe; when decoding ``sample_annotation`` here, a malformed
-        record or a dangling sample / instance / attribute reference (file, token, field).
+        ``sample_annotation`` not loaded; an evaluated annotation with more than one attribute
+        (the devkit refuses it too), a box field of the wrong length, a non-finite centre, a
+        size <= 0 or a zero quaternion (file, token, field); a sample without a LiDAR keyframe.
     """
     with gc_paused():
         return _gt_from_tables(tables, split, cameras, strict)
@@ -79,60 +77,65 @@ def _warn_absent(line: str) -> None:
     warnings.warn(line, EvalInputWarning, stacklevel=4)
 
 
+def _category_codes(tables) -> np.ndarray:
+    """(I,) int64 category code of each ``instance`` record (row order): class index, _OTHER or _RACK."""
+    label = {name: i for i, name in enumerate(DETECTION_CLASSES)}
+    code = {c.token: (label[CATEGORY_TO_DETECTION[c.name]] if c.name in CATEGORY_TO_DETECTION
+                      else _RACK if c.name == BIKE_RACK_CATEGORY else _OTHER)
+            for c in tables.records("category")}
+    instances = tables.records("instance")
+    return np.fromiter((code[i.category_token] for i in instances), dtype=np.int64, count=len(instances))
+
+
+def _attribute_codes(tables) -> np.ndarray:
+    """(A + 1,) int64: index in ATTRIBUTE_NAMES of each ``attribute`` record (row order; -1: not an
+    evaluation attribute), then -1 (for the row -1: no attribute)."""
+    index = {name: i for i, name in enumerate(ATTRIBUTE_NAMES)}
+    return np.array([index.get(a.name, -1) for a in tables.records("attribute")] + [-1], dtype=np.int64)
+
+
 def _gt_from_tables(tables, split, cameras: bool, strict: bool) -> GroundTruth:
     tokens = tables.sample_tokens(split, strict=strict, warn=_warn_absent)
     n_samples = len(tokens)
     ann_path = tables.table_path("sample_annotation")
 
     # -- annotations: all of them (velocities link across samples), then those of the split --------
-    columns = AnnotationColumns(tables, ann_path)
-    if "sample_annotation" in tables.loaded_tables():
-        columns.add(list(tables.records("sample_annotation")), fixed_width=False)
-    else:
-        for chunk in tables.decode_chunks("sample_annotation", Annotation, chunk=4096):
-            columns.add(chunk, fixed_width=True)
-    ann_tokens = columns.tokens
-    cols = columns.finish()
-    del columns
-    s_index = {t: i for i, t in enumerate(tokens)}
-    sample_records = list(tables.records("sample"))
-    split_of_sample = np.fromiter((s_index.get(s.token, -1) for s in sample_records), dtype=np.int64,
-                                  count=len(sample_records))
-    sample_stamp = np.array([s.timestamp for s in sample_records], dtype=np.int64).reshape(-1)
-    del sample_records
-    translation = cols["translation"]
-    code = cols["code"]
-    sample = split_of_sample[cols["sample"]]
-    det_label = np.where(code >= 0, code, -1)
+    columns = tables.annotation_columns()
+    rows_of = tables.rows("sample")
+    split_of_sample = np.full(len(rows_of), -1, dtype=np.int64)
+    split_of_sample[np.fromiter(map(rows_of.__getitem__, tokens), dtype=np.int64, count=n_samples)] = \
+        np.arange(n_samples)
+    sample_records = tables.records("sample")
+    sample_stamp = np.array([s.timestamp for s in sample_records]).reshape(-1)  # (int µs; float for Lyft)
+    ann_sample = columns.sample.astype(np.int64)
+    sample = split_of_sample[ann_sample]
+    code = _category_codes(tables)[columns.instance]
     in_split = sample >= 0
-    rows = np.flatnonzero(in_split & (det_label >= 0))
+    rows = np.flatnonzero(in_split & (code >= 0))
     rows = rows[np.argsort(sample[rows], kind="stable")]  # by sample, annotation order kept
-    many = np.flatnonzero(cols["n_attributes"][rows] > 1)
-    if many.size:
-        i = rows[many[0]]
-        raise DatasetError(f"{ann_path}: record {ann_tokens[i]!r}: field 'attribute_tokens': "
-                           f"{cols['n_attributes'][i]} attributes, the evaluation allows at most one")
-    _check_boxes(ann_path, ann_tokens, rows, translation, cols["size"], cols["rotation"])
-    velocity = (velocities(cols["prev"], cols["next"], sample_stamp[cols["sample"]], translation)[rows]
-                if translation.size else np.zeros((0, 2)))
+    racks = np.flatnonzero(in_split & (code == _RACK))
+    racks = racks[np.argsort(sample[racks], kind="stable")]
+    prev, nxt = columns.prev.astype(np.int64), columns.next.astype(np.int64)
+    _check_irregular(columns, ann_path, rows, racks, prev, nxt)
+    translation = columns.translation
+    _check_boxes(ann_path, columns, rows, translation, columns.size, columns.rotation)
+    velocity = np.ascontiguousarray(box_velocities(prev, nxt, sample_stamp[ann_sample], translation)[rows, :2])
     n = rows.size
+    attribute = _attribute_codes(tables)[columns.attribute[rows]]
     boxes = EvalBoxes(
         sample_tokens=tuple(tokens),
         sample=sample[rows],
         translation=translation[rows],
-        size=cols["size"][rows].reshape(n, 3),
-        rotation=cols["rotation"][rows].reshape(n, 4),
-        velocity=np.ascontiguousarray(velocity),
-        label=det_label[rows].astype(np.int16),
-        attribute=cols["attribute"][rows].astype(np.int8),
+        size=columns.size[rows].reshape(n, 3),
+        rotation=columns.rotation[rows].reshape(n, 4),
+        velocity=velocity,
+        label=code[rows].astype(np.int16),
+        attribute=attribute.astype(np.int8),
         score=np.full(n, -1.0),
-        num_pts=cols["num_pts"][rows],
+        num_pts=columns.num_lidar_pts[rows] + columns.num_radar_pts[rows],
     )
-    racks = np.flatnonzero(in_split & (code == RACK))
-    racks = racks[np.argsort(sample[racks], kind="stable")]
-    rack_size = cols["size"][racks].reshape(racks.size, 3)
-    rack_rotation = cols["rotation"][racks].reshape(racks.size, 4)
-    del ann_tokens
+    rack_size = columns.size[racks].reshape(racks.size, 3)
+    rack_rotation = columns.rotation[racks].reshape(racks.size, 4)
 
     # -- sensors: the keyframe of each channel per sample (the last one wins, as in the devkit) ---------
     calibs = {r.token: r for r in tables.records("calibrated_sensor")}
@@ -173,7 +176,36 @@ def _gt_from_tables(tables, split, cameras: bool, strict: bool) -> GroundTruth:
     )
 
 
-def _check_boxes(path: Path, tokens: list[str], rows: np.ndarray, translation: np.ndarray, size: np.ndarray,
+def _check_irregular(columns, path: Path, rows: np.ndarray, racks: np.ndarray, prev: np.ndarray,
+                     nxt: np.ndarray) -> None:
+    """What the columns could not hold, where the evaluation reads it: more than one attribute of
+    an evaluated annotation (the devkit refuses it), a box field of another length in an evaluated
+    annotation, a rack, or a neighbour whose centre gives an evaluated velocity (the devkit's box
+    or velocity arithmetic fails on it)."""
+    def first_read(irregular: np.ndarray, read: np.ndarray) -> int | None:
+        if not irregular.size:
+            return None
+        hit = irregular[np.isin(irregular, read)]
+        return int(hit[0]) if hit.size else None
+
+    several = first_read(columns.irregular("attribute_tokens"), rows)
+    if several is not None:
+        record = columns.record(several)
+        raise record_error(path, record.token, "attribute_tokens",
+                           f"{len(record.attribute_tokens)} attributes, the evaluation allows at most one")
+    linked = np.concatenate([prev[rows], nxt[rows]])
+    read = {"translation": np.concatenate([rows, racks, linked[linked >= 0]]),
+            "size": np.concatenate([rows, racks]), "rotation": np.concatenate([rows, racks])}
+    width = {"translation": 3, "size": 3, "rotation": 4}
+    for field, used in read.items():
+        bad = first_read(columns.irregular(field), used)
+        if bad is not None:
+            record = columns.record(bad)
+            raise record_error(path, record.token, field,
+                               f"expected an array of length {width[field]}, got {getattr(record, field)!r}")
+
+
+def _check_boxes(path: Path, columns, rows: np.ndarray, translation: np.ndarray, size: np.ndarray,
                  rotation: np.ndarray) -> None:
     """The evaluated annotations' boxes are what the evaluation (and a GT JSON file) can hold:
     finite centres (the devkit asserts "not NaN"), positive sizes (it asserts them for matched
@@ -187,7 +219,8 @@ def _check_boxes(path: Path, tokens: list[str], rows: np.ndarray, translation: n
     for field, bad, why in checks:
         idx = np.flatnonzero(bad)
         if idx.size:
-            raise DatasetError(f"{path}: record {tokens[rows[idx[0]]]!r}: field {field!r}: {why} "
+            token = columns.record(int(rows[idx[0]])).token
+            raise DatasetError(f"{path}: record {token!r}: field {field!r}: {why} "
                                f"({idx.size} such evaluated annotation(s))")
 
 
@@ -195,13 +228,13 @@ def load_gt(dataroot: str | Path, version: str | None, split: str | Path | Seque
             cameras: bool = True, strict: bool = False) -> GroundTruth:
     """Load the tables of ``DATAROOT/VERSION`` and return the ground truth of ``split``.
 
-    The tables other than ``sample_annotation`` are loaded (and validated) by
-    :class:`~depthlabels.data.NuScenesTables`; ``sample_annotation`` is decoded chunk by chunk
-    straight into columns, so no per-annotation Python object outlives its chunk. ``version``
-    None: the one table folder under ``dataroot``; ``strict``: see :func:`gt_from_tables`.
+    The tables are loaded (and validated) by :class:`~depthlabels.data.NuScenesTables`, which
+    holds ``sample_annotation`` as columns (no per-annotation Python object outlives its
+    chunk of the file). ``version`` None: the one table folder under ``dataroot``; ``strict``:
+    see :func:`gt_from_tables`.
     """
     from ..data.nuscenes import NuScenesTables
 
     with gc_paused():
-        tables = NuScenesTables(dataroot, version, tables=EVAL_TABLES)
+        tables = NuScenesTables(dataroot, version)
         return gt_from_tables(tables, split, cameras=cameras, strict=strict)

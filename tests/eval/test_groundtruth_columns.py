@@ -11,10 +11,13 @@ import numpy as np
 import pytest
 
 from depthlabels.data import _tables
-from depthlabels.data.nuscenes import NuScenesTables
+from depthlabels.data.categories import ATTRIBUTE_NAMES, CATEGORY_TO_DETECTION, DETECTION_CLASSES
+from depthlabels.data.nuscenes import TABLE_NAMES, NuScenesTables
 from depthlabels.errors import DatasetError
 from depthlabels.eval import gt_from_tables, load_gt
-from depthlabels.eval.groundtruth import EVAL_TABLES
+
+#: Every table but sample_annotation.
+_LEAN_TABLES = tuple(name for name in TABLE_NAMES if name != "sample_annotation")
 
 _FIELDS = ("ego_translation", "rack_sample", "rack_translation", "rack_size", "rack_rotation", "lidar2global",
            "camera_sample", "camera_centre")
@@ -33,18 +36,44 @@ def _assert_same_gt(a, b):
         np.testing.assert_array_equal(x, y, err_msg=field)
 
 
-def test_load_gt_equals_the_full_reader_path(synth_root):
-    full = NuScenesTables(synth_root, "v1.0-mini")
-    lean = load_gt(synth_root, "v1.0-mini", "mini_val")
-    _assert_same_gt(lean, gt_from_tables(full, "mini_val"))
-    assert len(lean.boxes) > 20 and np.isnan(lean.boxes.velocity).any() and np.isfinite(lean.boxes.velocity).any()
+def _reference_boxes(tables, split) -> dict[str, np.ndarray]:
+    """The evaluated GT boxes record by record, as the devkit's ``load_gt`` loops over them."""
+    rows = []
+    tokens = tables.sample_tokens(split)
+    for s, token in enumerate(tokens):
+        for ann in tables.sample_annotations(token):
+            category = tables.get("category", tables.get("instance", ann["instance_token"])["category_token"])["name"]
+            if category not in CATEGORY_TO_DETECTION:
+                continue
+            names = [tables.get("attribute", a)["name"] for a in ann["attribute_tokens"]]
+            rows.append((s, ann["translation"], ann["size"], ann["rotation"], tables.box_velocity(ann["token"])[:2],
+                         DETECTION_CLASSES.index(CATEGORY_TO_DETECTION[category]),
+                         ATTRIBUTE_NAMES.index(names[0]) if names and names[0] in ATTRIBUTE_NAMES else -1,
+                         ann["num_lidar_pts"] + ann["num_radar_pts"]))
+    fields = ("sample", "translation", "size", "rotation", "velocity", "label", "attribute", "num_pts")
+    return {field: np.array([r[i] for r in rows]) for i, field in enumerate(fields)}
 
 
-def test_load_gt_equals_the_full_reader_path_on_real_lyft_tables(fixtures_dir):
+def _assert_matches_reference(gt, tables, split):
+    reference = _reference_boxes(tables, split)
+    assert gt.sample_tokens == tuple(tables.sample_tokens(split))
+    for field, expected in reference.items():
+        np.testing.assert_array_equal(getattr(gt.boxes, field), expected.reshape(getattr(gt.boxes, field).shape),
+                                      err_msg=field)  # NaN == NaN here; values bit-equal otherwise
+
+
+def test_load_gt_equals_a_record_by_record_reference(synth_root):
+    tables = NuScenesTables(synth_root, "v1.0-mini")
+    gt = load_gt(synth_root, "v1.0-mini", "mini_val")
+    _assert_matches_reference(gt, tables, "mini_val")
+    _assert_same_gt(gt, gt_from_tables(tables, "mini_val"))
+    assert len(gt.boxes) > 20 and np.isnan(gt.boxes.velocity).any() and np.isfinite(gt.boxes.velocity).any()
+
+
+def test_load_gt_equals_a_record_by_record_reference_on_real_lyft_tables(fixtures_dir):
     # real tables with prev / next links to annotations absent from the table (chain ends)
     root = fixtures_dir / "lyft-real" / "v1.01-train"
-    full = NuScenesTables(root, "v1.01-train")
-    _assert_same_gt(load_gt(root, "v1.01-train", None), gt_from_tables(full, None))
+    _assert_matches_reference(load_gt(root, "v1.01-train", None), NuScenesTables(root, "v1.01-train"), None)
 
 
 def test_velocity_of_the_columns_is_box_velocity(synth_root):
@@ -145,7 +174,6 @@ def _synth(tmp_path: Path):
     ("sample_token", "sample-x", "points to sample 'sample-x'"),
     ("instance_token", "inst-x", "points to instance 'inst-x'"),
     ("attribute_tokens", ["attr-x"], "points to attribute 'attr-x'"),
-    ("size", [1.0, 2.0], "length 3"),
     ("translation", "north", "Expected `array`"),
     ("num_lidar_pts", 1.5, "Expected `int`"),
 ])
@@ -161,6 +189,42 @@ def test_load_gt_names_file_token_and_field_of_a_bad_annotation(tmp_path, field,
     message = str(info.value)
     assert "sample_annotation.json" in message and repr(ann["token"]) in message and repr(field) in message, message
     assert what in message, message
+
+
+def _evaluated_and_not(root: Path) -> tuple[str, str]:
+    """Tokens of an annotation the evaluation reads (mini_val, a detection class) and of one it does
+    not (mini_train)."""
+    tables = NuScenesTables(root, "v1.0-mini")
+
+    def detection(ann) -> bool:
+        category = tables.record("category", tables.record("instance", ann.instance_token).category_token)
+        return category.name in CATEGORY_TO_DETECTION
+
+    evaluated = next(a.token for t in tables.sample_tokens("mini_val") for a in tables.annotation_records(t)
+                     if detection(a))
+    other = next(a.token for t in tables.sample_tokens("mini_train") for a in tables.annotation_records(t))
+    return evaluated, other
+
+
+def test_load_gt_refuses_a_box_field_of_another_length_only_where_it_is_read(tmp_path):
+    # the devkit builds boxes of the evaluated annotations only: a bad one fails it, another is never read
+    from depthlabels.data.synth import write_tables
+
+    ds = _synth(tmp_path)
+    write_tables(tmp_path, ds)
+    by_token = {a["token"]: a for a in ds.tables["sample_annotation"]}
+    evaluated, other = (by_token[t] for t in _evaluated_and_not(tmp_path))
+    other["size"] = [1.0, 2.0]
+    write_tables(tmp_path, ds)
+    assert len(load_gt(tmp_path, "v1.0-mini", "mini_val").boxes) > 0
+    for field, value in (("size", [1.0, 2.0]), ("rotation", [1.0, 0.0, 0.0])):
+        good = evaluated[field]
+        evaluated[field] = value
+        write_tables(tmp_path, ds)
+        with pytest.raises(DatasetError, match=rf"sample_annotation\.json: record {evaluated['token']!r}: "
+                                               rf"field {field!r}: expected an array of length"):
+            load_gt(tmp_path, "v1.0-mini", "mini_val")
+        evaluated[field] = good
 
 
 def test_load_gt_duplicate_annotation_token(tmp_path):
@@ -187,7 +251,7 @@ def test_load_gt_still_validates_the_other_tables(tmp_path):
 
 def test_reader_subset_and_copy_free_accessors(synth_root):
     full = NuScenesTables(synth_root, "v1.0-mini")
-    lean = NuScenesTables(synth_root, "v1.0-mini", tables=EVAL_TABLES)
+    lean = NuScenesTables(synth_root, "v1.0-mini", tables=_LEAN_TABLES)
     assert "sample_annotation" not in lean.loaded_tables() and len(full.loaded_tables()) == 13
     token = lean.sample_tokens("mini_val")[0]
     with pytest.raises(DatasetError, match="table 'sample_annotation' was not loaded"):
