@@ -292,8 +292,20 @@ def _fast_chunk(tokens: list[str], raws: list, max_boxes: int) -> list[dict[str,
     score = np.fromiter([b.detection_score for b in boxes], dtype=np.float64, count=n)
     num_pts = np.fromiter([b.num_pts for b in boxes], dtype=np.int64, count=n)
     del boxes, lists
+    if not _nothing_to_report(translation, size, rotation, velocity, score, label, attribute):
+        return None
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    cols = {"translation": translation, "size": size, "rotation": rotation, "velocity": velocity,
+            "label": label, "attribute": attribute, "score": score, "num_pts": num_pts}
+    return [{k: v[a:b] for k, v in cols.items()} for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _nothing_to_report(translation, size, rotation, velocity, score, label, attribute) -> bool:
+    """Whether boxes (arrays as :class:`EvalBoxes` holds them) have nothing that the plain validator
+    would refuse or note: finite centres, positive finite sizes, finite unit quaternions, no infinite
+    velocity, finite scores in [0, 1], each attribute one of its class's."""
     norm = np.sqrt((rotation * rotation).sum(axis=1))
-    ok = (
+    return bool(
         np.isfinite(translation).all()
         and np.isfinite(size).all() and (size > 0).all()
         and np.isfinite(rotation).all() and (np.abs(norm - 1.0) <= QUATERNION_NORM_TOL).all()
@@ -301,12 +313,6 @@ def _fast_chunk(tokens: list[str], raws: list, max_boxes: int) -> list[dict[str,
         and np.isfinite(score).all() and ((score >= 0) & (score <= 1)).all()
         and _ALLOWED[label, attribute.astype(np.int64) + 1].all()
     )
-    if not ok:
-        return None
-    bounds = np.concatenate([[0], np.cumsum(counts)])
-    cols = {"translation": translation, "size": size, "rotation": rotation, "velocity": velocity,
-            "label": label, "attribute": attribute, "score": score, "num_pts": num_pts}
-    return [{k: v[a:b] for k, v in cols.items()} for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 def _empty_columns() -> dict[str, np.ndarray]:
@@ -504,6 +510,14 @@ def _load_results(path: str | Path, config: DetectionConfig | None, strict: bool
 
 
 def _load_buffer(data: bytes | mmap.mmap, source: str, max_boxes: int, odd: Oddities) -> tuple[EvalBoxes, dict]:
+    from ._results_scan import scan_results  # (numba: imported when a file is read)
+
+    scanned = scan_results(data, max_boxes)  # a plain file: one compiled pass, no object per box
+    if scanned is not None:
+        b = scanned[0]
+        if _nothing_to_report(b.translation, b.size, b.rotation, b.velocity, b.score, b.label, b.attribute):
+            return scanned
+    del scanned
     try:
         top = _TOP_DECODER.decode(data)
     except (msgspec.ValidationError, msgspec.DecodeError):
