@@ -55,18 +55,33 @@ def _pairs(result: EvalResult):
     return np.concatenate(p), np.concatenate(g), np.concatenate(c)
 
 
-def _mean_errors(result, p, g, codes, size, yaw_offset):
-    preds, gt, cfg = result.preds, result.gt, result.config
+def _class_pairs(result, p, g, codes) -> list[tuple]:
+    """Per class with matches (ascending code): (name, the pair rows' fields the errors read), gathered once."""
+    preds, gt = result.preds, result.gt
+    pred_yaw = yaw_from_quaternion(preds.rotation[p])
+    gt_yaw = yaw_from_quaternion(gt.rotation[g])
+    order = np.argsort(codes, kind="stable")  # each class's pairs in their order
+    bounds = np.searchsorted(codes[order], np.arange(len(DETECTION_CLASSES) + 1))
+    out = []
+    for code in range(len(DETECTION_CLASSES)):
+        k = order[bounds[code]:bounds[code + 1]]
+        if k.size:
+            pk, gk = p[k], g[k]
+            out.append((DETECTION_CLASSES[code], preds.translation[pk, :2], gt.translation[gk, :2],
+                        preds.velocity[pk], gt.velocity[gk], preds.size[pk], gt.size[gk], pred_yaw[k], gt_yaw[k]))
+    return out
+
+
+def _mean_errors(result, pairs: list[tuple], wl_swapped: bool, yaw_offset: float):
+    """Mean scale and orientation errors of the pairs with the predicted sizes' w and l swapped or
+    not and ``yaw_offset`` added to the predicted yaws; and the numbers of pairs averaged."""
+    cfg = result.config
     scale_sum = scale_n = 0.0
     orient_sum = orient_n = 0.0
-    pred_yaw = yaw_from_quaternion(preds.rotation[p]) + yaw_offset
-    gt_yaw = yaw_from_quaternion(gt.rotation[g])
-    for code in np.unique(codes):
-        name = DETECTION_CLASSES[code]
-        k = codes == code
-        _, _, scale, orient = pair_errors(
-            preds.translation[p[k], :2], gt.translation[g[k], :2], preds.velocity[p[k]], gt.velocity[g[k]],
-            size[k], gt.size[g[k]], pred_yaw[k], gt_yaw[k], cfg.period_of(name))
+    for name, pred_xy, gt_xy, pred_vel, gt_vel, pred_size, gt_size, pred_yaw, gt_yaw in pairs:
+        size = pred_size[:, [1, 0, 2]] if wl_swapped else pred_size
+        _, _, scale, orient = pair_errors(pred_xy, gt_xy, pred_vel, gt_vel, size, gt_size, pred_yaw + yaw_offset,
+                                          gt_yaw, cfg.period_of(name))
         if not cfg.tp_metric_ignored(name, "scale_err"):
             scale_sum += float(scale.sum())
             scale_n += scale.size
@@ -89,18 +104,16 @@ def convention_scores(result: EvalResult) -> dict:
         samples (at most :data:`FRAME_CHECK_SAMPLES`).
     """
     p, g, codes = _pairs(result)
-    size = result.preds.size[p]
-    swapped = size[:, [1, 0, 2]]
-    base_scale, base_orient, _, _ = _mean_errors(result, p, g, codes, size, 0.0)
+    pairs = _class_pairs(result, p, g, codes)
+    base_scale, base_orient, _, _ = _mean_errors(result, pairs, False, 0.0)
     out = {
         "pairs": int(p.size),
-        "scale_err": {"as_given": base_scale,
-                      "wl_swapped": _mean_errors(result, p, g, codes, swapped, 0.0)[0]},
+        "scale_err": {"as_given": base_scale, "wl_swapped": _mean_errors(result, pairs, True, 0.0)[0]},
         "orient_err": {"as_given": base_orient},
         "frame": None,
     }
     for label, offset in (("yaw+pi/2", math.pi / 2), ("yaw-pi/2", -math.pi / 2), ("yaw+pi", math.pi)):
-        out["orient_err"][label] = _mean_errors(result, p, g, codes, size, offset)[1]
+        out["orient_err"][label] = _mean_errors(result, pairs, False, offset)[1]
     if result.ground_truth.lidar2global is not None and len(result.raw_preds):
         out["frame"] = _frame_check(result)
     return out

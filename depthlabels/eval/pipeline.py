@@ -72,28 +72,29 @@ def format_distance(distance: dict) -> str:
 
 
 def _evaluate_in_parallel(results, load_truth, cfg, *, subset: bool, strict: bool, split) -> EvalResult:
-    """Decode the results and read the ground truth in two forked processes while this one loads
-    the compiled kernels: the three longest steps before the evaluation proper (~1 s, ~1 s and
-    ~0.9 s at val size) overlap. Sequential where fork is unavailable, on one core, or when a
-    child cannot start or dies. Errors and warnings come in the order of the sequential run:
-    the ground truth's first."""
-    from .loaders import load_results
-
+    """Read the ground truth in a forked process while this one loads the compiled kernels and
+    decodes the results (which use them): the two longest steps before the evaluation proper
+    overlap. Sequential where fork is unavailable, on one core, or when the child cannot start or
+    dies. Errors and warnings come in the order of the sequential run: the ground truth's first."""
     if not isinstance(results, (str, Path)) or not _can_fork():
         from .driver import evaluate
 
         gt = load_truth()
         return evaluate(results, gt, cfg, subset=subset, split=split(gt), strict=strict)
     wait_for_gt = _forked(load_truth)
-    wait_for_results = _forked(lambda: load_results(results, cfg, strict=strict))
     from .driver import evaluate_loaded
+    from .loaders import load_results
     from .matching import load_kernels
 
-    load_kernels()
     try:
-        gt = wait_for_gt()
+        with warnings.catch_warnings(record=True) as caught:  # shown after the ground truth's
+            warnings.simplefilter("always")
+            load_kernels()
+            loaded = _Outcome.of(lambda: load_results(results, cfg, strict=strict))
     finally:
-        loaded = _Outcome.of(wait_for_results)
+        gt = wait_for_gt()  # (its error first; its warnings now)
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     preds, meta = loaded.get()
     return evaluate_loaded(preds, meta, gt, cfg, source=str(results), subset=subset, split=split(gt))
 
@@ -118,7 +119,7 @@ class _Outcome:
 
 
 def _can_fork() -> bool:
-    """Whether two more processes can run beside this one: fork exists and this process may use
+    """Whether another process can run beside this one: fork exists and this process may use
     more than one core (its affinity, not the machine's count)."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return "fork" in multiprocessing.get_all_start_methods() and cores > 1
