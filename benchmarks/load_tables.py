@@ -7,6 +7,7 @@ memory (``ru_maxrss``) of each, and their ratios::
     .venv/bin/python benchmarks/load_tables.py                      # 150 scenes x 40 samples
     .venv/bin/python benchmarks/load_tables.py --scenes 20 --repeat 1
     .venv/bin/python benchmarks/load_tables.py --scenes 850 --repeat 1   # trainval size: 34,000 samples
+    .venv/bin/python benchmarks/load_tables.py --dataroot DIR --repeat 1  # an existing dataroot (DIR/v1.0-trainval)
 
 Time is the constructor only (imports excluded), wall and CPU (the CPU time is the fairer
 number on a shared machine). Peak memory is reported as the process's whole peak and as the
@@ -101,9 +102,17 @@ def main() -> None:
     parser.add_argument("--boxes", type=float, default=35.0, help="annotations per sample (trainval: ~35)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--out", type=Path, default=REPO / "out" / "bench")
+    parser.add_argument("--dataroot", type=Path, default=None,
+                        help=f"load this dataroot (its {VERSION}/ tables) instead of writing one; "
+                             "--scenes, --samples, --sweeps, --boxes and --out are then unused")
     args = parser.parse_args()
 
-    root = _dataset(args.out, args.scenes, args.samples, args.sweeps, args.boxes)
+    if args.dataroot is not None:
+        root = args.dataroot
+        if not (root / VERSION / "sample_data.json").is_file():
+            sys.exit(f"{root}: no {VERSION}/sample_data.json: not a {VERSION} dataroot")
+    else:
+        root = _dataset(args.out, args.scenes, args.samples, args.sweeps, args.boxes)
     sizes = {p.name: p.stat().st_size for p in (root / VERSION).glob("*.json")}
     counts = {name: _count_records(root / VERSION / f"{name}.json")
               for name in ("sample", "sample_data", "sample_annotation", "ego_pose")}

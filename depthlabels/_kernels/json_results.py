@@ -24,16 +24,14 @@ import numpy as np
 from .jit import kernel
 
 __all__ = ["scan_results_kernel", "parse_number_kernel", "powers_of_ten", "POW10_MIN", "FIELDS", "OK",
-           "FALLBACK", "FULL", "COLUMNS"]
+           "FALLBACK", "FULL", "PAUSED"]
 
 #: Status codes of :func:`scan_results_kernel`.
-OK, FALLBACK, FULL = 0, 1, 2
+OK, FALLBACK, FULL, PAUSED = 0, 1, 2, 3
 
-#: The box keys in code order: 0-3 the vectors (and their lengths in ``COLUMNS``), then the rest.
+#: The box keys in code order: 0-3 the vectors, 4 the score, then the strings and ``num_pts``.
 FIELDS = ("translation", "size", "rotation", "velocity", "detection_score", "sample_token", "detection_name",
           "attribute_name", "num_pts")
-#: (first column, width) of each vector field and of the score in the (B, 13) number array.
-COLUMNS = ((0, 3), (3, 3), (6, 4), (10, 2), (12, 1))
 
 #: Smallest decimal exponent of :func:`powers_of_ten` (the table covers 10^-348 .. 10^347).
 POW10_MIN = -348
@@ -317,21 +315,135 @@ def _skip_value(buf, i, n):
     return i
 
 
+@kernel(inline="always")
+def _box(buf, i, n, key_start, key_length, b, keys, key_len, names, name_len, attrs, attr_len, pow_hi, pow_lo,
+         translation, size, rotation, velocity, score, codes, num_pts, fixups, n_fix):
+    """Read the box object at ``buf[i]`` into row ``b`` of the outputs: (status, end, n_fix)."""
+    if i >= n or buf[i] != 123:
+        return FALLBACK, i, n_fix
+    i = _space(buf, i + 1, n)
+    seen = 0
+    num_pts[b] = -1
+    while True:  # members
+        if i >= n or buf[i] != 34:
+            return FALLBACK, i, n_fix
+        end = _plain_string(buf, i, n)
+        if end < 0:
+            return FALLBACK, i, n_fix
+        field = _name_code(buf, i + 1, end - i - 2, keys, key_len)
+        if field < 0 or (seen >> field) & 1:
+            return FALLBACK, i, n_fix
+        seen |= 1 << field
+        i = _space(buf, end, n)
+        if i >= n or buf[i] != 58:
+            return FALLBACK, i, n_fix
+        i = _space(buf, i + 1, n)
+        if field <= 4:  # numbers: the vectors, then the score
+            width = 3 if field <= 1 else 4 if field == 2 else 2 if field == 3 else 1
+            if width > 1:
+                if i >= n or buf[i] != 91:
+                    return FALLBACK, i, n_fix
+                i = _space(buf, i + 1, n)
+            for k in range(width):
+                if k > 0:
+                    if i >= n or buf[i] != 44:
+                        return FALLBACK, i, n_fix
+                    i = _space(buf, i + 1, n)
+                start = i
+                i, kind, bits, is_int, value = _number(buf, i, n, pow_hi, pow_lo)
+                if kind == 0:
+                    return FALLBACK, i, n_fix
+                if kind == 2:
+                    if n_fix >= fixups.shape[0]:
+                        return FULL, i, n_fix
+                    fixups[n_fix, 0] = b
+                    fixups[n_fix, 1] = field
+                    fixups[n_fix, 2] = k
+                    fixups[n_fix, 3] = start
+                    fixups[n_fix, 4] = i
+                    n_fix += 1
+                if field == 0:
+                    translation[b, k] = bits
+                elif field == 1:
+                    size[b, k] = bits
+                elif field == 2:
+                    rotation[b, k] = bits
+                elif field == 3:
+                    velocity[b, k] = bits
+                else:
+                    score[b] = bits
+                i = _space(buf, i, n)
+            if width > 1:
+                if i >= n or buf[i] != 93:
+                    return FALLBACK, i, n_fix
+                i += 1
+        elif field == 8:  # num_pts: an integer literal
+            i, kind, bits, is_int, value = _number(buf, i, n, pow_hi, pow_lo)
+            if kind == 0 or not is_int:
+                return FALLBACK, i, n_fix
+            num_pts[b] = value
+        else:  # strings
+            if i >= n or buf[i] != 34:
+                return FALLBACK, i, n_fix
+            end = _plain_string(buf, i, n)
+            if end < 0:
+                return FALLBACK, i, n_fix
+            length = end - i - 2
+            if field == 5:  # sample_token: the key it is listed under
+                if length != key_length or not _same_bytes(buf, i + 1, key_start, length):
+                    return FALLBACK, i, n_fix
+            elif field == 6:
+                code = _name_code(buf, i + 1, length, names, name_len)
+                if code < 0:
+                    return FALLBACK, i, n_fix
+                codes[b, 0] = code
+            else:
+                code = _name_code(buf, i + 1, length, attrs, attr_len)
+                if code < 0:
+                    return FALLBACK, i, n_fix
+                codes[b, 1] = code
+            i = end
+        i = _space(buf, i, n)
+        if i < n and buf[i] == 44:
+            i = _space(buf, i + 1, n)
+            continue
+        if i < n and buf[i] == 125:
+            i += 1
+            break
+        return FALLBACK, i, n_fix
+    if (seen & 0xFF) != 0xFF:  # a required key is missing
+        return FALLBACK, i, n_fix
+    return OK, i, n_fix
+
+
+# the phases of the scan, kept in ``state[0]`` between calls
+_START, _TOP_KEY, _SAMPLE_KEY, _AFTER_SAMPLE, _AFTER_VALUE = 0, 1, 2, 3, 4
+
+
 @kernel()
-def scan_results_kernel(buf, keys, key_len, names, name_len, attrs, attr_len, pow_hi, pow_lo, numbers, codes,
-                        num_pts, sample_span, sample_count, fixups):
-    """Scan a results file into preallocated arrays.
+def scan_results_kernel(buf, limit, state, keys, key_len, names, name_len, attrs, attr_len, pow_hi, pow_lo,
+                        translation, size, rotation, velocity, score, codes, num_pts, sample_span, sample_count,
+                        fixups):
+    """Scan a results file into preallocated arrays, pausing at a sample boundary past ``limit``.
 
     Parameters
     ----------
     buf : ndarray of shape (L,), uint8
         The file's bytes.
+    limit : int
+        Byte offset after which the scan pauses (returns :data:`PAUSED`) at the end of a sample,
+        so that the caller can release the pages read; call again with the same ``state``.
+    state : ndarray of shape (8,), int64
+        In / out, zeros on the first call: phase, position, samples, boxes, fix-ups, meta start,
+        meta end, results seen.
     keys, names, attrs : ndarray of shape (K, W), uint8, with key_len, name_len, attr_len (K,) int64
         The box keys (:data:`FIELDS` order), class names and attribute names (``""`` first), padded.
     pow_hi, pow_lo : ndarray of shape (696,), uint64
         :func:`powers_of_ten`.
-    numbers : ndarray of shape (B, 13), uint64
-        Out: the bits of translation (3), size (3), rotation (4), velocity (2), score per box.
+    translation, size, rotation, velocity : ndarray of shape (B, 3), (B, 3), (B, 4), (B, 2), uint64
+        Out: the float64 bits of each box's vectors.
+    score : ndarray of shape (B,), uint64
+        Out: the float64 bits of each box's score.
     codes : ndarray of shape (B, 2), int64
         Out: class row in ``names``, attribute row in ``attrs`` (0: ``""``).
     num_pts : ndarray of shape (B,), int64
@@ -340,211 +452,130 @@ def scan_results_kernel(buf, keys, key_len, names, name_len, attrs, attr_len, po
         Out: byte span of each sample key (inside the quotes).
     sample_count : ndarray of shape (S,), int64
         Out: boxes of each sample.
-    fixups : ndarray of shape (F, 4), int64
-        Out: (box, column, start, end) of each number to convert with ``float``.
+    fixups : ndarray of shape (F, 5), int64
+        Out: (box, field, index, start, end) of each number to convert with ``float``.
 
     Returns
     -------
-    status : int
-        :data:`OK`, :data:`FALLBACK` (not the plain layout) or :data:`FULL` (an output is too small).
-    n_samples, n_boxes, n_fixups : int
-    meta_start, meta_end : int
-        Byte span of the ``meta`` value.
+    int
+        :data:`OK` (done; ``state`` holds the counts and the ``meta`` span), :data:`PAUSED`,
+        :data:`FALLBACK` (not the plain layout) or :data:`FULL` (an output is too small).
     """
     n = buf.shape[0]
-    n_samples = 0
-    n_boxes = 0
-    n_fix = 0
-    meta_start = -1
-    meta_end = -1
-    seen_results = False
-    i = _space(buf, 0, n)
-    if i >= n or buf[i] != 123:
-        return FALLBACK, 0, 0, 0, -1, -1
-    i = _space(buf, i + 1, n)
-    if i < n and buf[i] == 125:
-        return FALLBACK, 0, 0, 0, -1, -1
-    while True:  # top-level members
-        if i >= n or buf[i] != 34:
-            return FALLBACK, 0, 0, 0, -1, -1
-        end = _plain_string(buf, i, n)
-        if end < 0:
-            return FALLBACK, 0, 0, 0, -1, -1
-        length = end - i - 2
-        is_meta = length == 4 and buf[i + 1] == 109 and buf[i + 2] == 101 and buf[i + 3] == 116 and buf[i + 4] == 97
-        is_results = (length == 7 and buf[i + 1] == 114 and buf[i + 2] == 101 and buf[i + 3] == 115
-                      and buf[i + 4] == 117 and buf[i + 5] == 108 and buf[i + 6] == 116 and buf[i + 7] == 115)
-        i = _space(buf, end, n)
-        if i >= n or buf[i] != 58:
-            return FALLBACK, 0, 0, 0, -1, -1
-        i = _space(buf, i + 1, n)
-        if is_meta:
-            if meta_start >= 0:
-                return FALLBACK, 0, 0, 0, -1, -1
-            meta_start = i
-            i = _skip_value(buf, i, n)
-            if i < 0:
-                return FALLBACK, 0, 0, 0, -1, -1
-            meta_end = i
-        elif is_results:
-            if seen_results:
-                return FALLBACK, 0, 0, 0, -1, -1
-            seen_results = True
+    phase, i = state[0], state[1]
+    n_samples, n_boxes, n_fix = state[2], state[3], state[4]
+    while True:
+        if phase == _START:
+            i = _space(buf, i, n)
             if i >= n or buf[i] != 123:
-                return FALLBACK, 0, 0, 0, -1, -1
+                return FALLBACK
             i = _space(buf, i + 1, n)
-            if i < n and buf[i] == 125:
+            phase = _TOP_KEY
+        elif phase == _TOP_KEY:
+            if i >= n or buf[i] != 34:
+                return FALLBACK
+            end = _plain_string(buf, i, n)
+            if end < 0:
+                return FALLBACK
+            length = end - i - 2
+            is_meta = length == 4 and buf[i + 1] == 109 and buf[i + 2] == 101 and buf[i + 3] == 116 \
+                and buf[i + 4] == 97
+            is_results = (length == 7 and buf[i + 1] == 114 and buf[i + 2] == 101 and buf[i + 3] == 115
+                          and buf[i + 4] == 117 and buf[i + 5] == 108 and buf[i + 6] == 116 and buf[i + 7] == 115)
+            i = _space(buf, end, n)
+            if i >= n or buf[i] != 58:
+                return FALLBACK
+            i = _space(buf, i + 1, n)
+            if is_meta:
+                if state[6] > 0:
+                    return FALLBACK  # twice
+                state[5] = i
+                i = _skip_value(buf, i, n)
+                if i < 0:
+                    return FALLBACK
+                state[6] = i
+                phase = _AFTER_VALUE
+            elif is_results:
+                if state[7]:
+                    return FALLBACK  # twice
+                state[7] = 1
+                if i >= n or buf[i] != 123:
+                    return FALLBACK
+                i = _space(buf, i + 1, n)
+                if i < n and buf[i] == 125:
+                    i += 1
+                    phase = _AFTER_VALUE
+                else:
+                    phase = _SAMPLE_KEY
+            else:
+                return FALLBACK
+        elif phase == _SAMPLE_KEY:
+            if i >= n or buf[i] != 34:
+                return FALLBACK
+            end = _plain_string(buf, i, n)
+            if end < 0:
+                return FALLBACK
+            if n_samples >= sample_span.shape[0]:
+                return FULL
+            key_start = i + 1
+            key_length = end - i - 2
+            sample_span[n_samples, 0] = key_start
+            sample_span[n_samples, 1] = key_start + key_length
+            i = _space(buf, end, n)
+            if i >= n or buf[i] != 58:
+                return FALLBACK
+            i = _space(buf, i + 1, n)
+            if i >= n or buf[i] != 91:
+                return FALLBACK
+            i = _space(buf, i + 1, n)
+            count = 0
+            if i < n and buf[i] == 93:
                 i += 1
             else:
-                while True:  # samples
-                    if i >= n or buf[i] != 34:
-                        return FALLBACK, 0, 0, 0, -1, -1
-                    end = _plain_string(buf, i, n)
-                    if end < 0:
-                        return FALLBACK, 0, 0, 0, -1, -1
-                    if n_samples >= sample_span.shape[0]:
-                        return FULL, 0, 0, 0, -1, -1
-                    key_start = i + 1
-                    key_length = end - i - 2
-                    sample_span[n_samples, 0] = key_start
-                    sample_span[n_samples, 1] = key_start + key_length
-                    i = _space(buf, end, n)
-                    if i >= n or buf[i] != 58:
-                        return FALLBACK, 0, 0, 0, -1, -1
-                    i = _space(buf, i + 1, n)
-                    if i >= n or buf[i] != 91:
-                        return FALLBACK, 0, 0, 0, -1, -1
-                    i = _space(buf, i + 1, n)
-                    count = 0
-                    if i < n and buf[i] == 93:
-                        i += 1
-                    else:
-                        while True:  # boxes
-                            if n_boxes >= numbers.shape[0]:
-                                return FULL, 0, 0, 0, -1, -1
-                            if i >= n or buf[i] != 123:
-                                return FALLBACK, 0, 0, 0, -1, -1
-                            i = _space(buf, i + 1, n)
-                            seen = 0
-                            num_pts[n_boxes] = -1
-                            while True:  # box members
-                                if i >= n or buf[i] != 34:
-                                    return FALLBACK, 0, 0, 0, -1, -1
-                                end = _plain_string(buf, i, n)
-                                if end < 0:
-                                    return FALLBACK, 0, 0, 0, -1, -1
-                                field = _name_code(buf, i + 1, end - i - 2, keys, key_len)
-                                if field < 0 or (seen >> field) & 1:
-                                    return FALLBACK, 0, 0, 0, -1, -1
-                                seen |= 1 << field
-                                i = _space(buf, end, n)
-                                if i >= n or buf[i] != 58:
-                                    return FALLBACK, 0, 0, 0, -1, -1
-                                i = _space(buf, i + 1, n)
-                                if field <= 4:  # numbers
-                                    if field == 0:
-                                        column, width = 0, 3
-                                    elif field == 1:
-                                        column, width = 3, 3
-                                    elif field == 2:
-                                        column, width = 6, 4
-                                    elif field == 3:
-                                        column, width = 10, 2
-                                    else:
-                                        column, width = 12, 1
-                                    if width > 1:
-                                        if i >= n or buf[i] != 91:
-                                            return FALLBACK, 0, 0, 0, -1, -1
-                                        i = _space(buf, i + 1, n)
-                                    for k in range(width):
-                                        if k > 0:
-                                            if i >= n or buf[i] != 44:
-                                                return FALLBACK, 0, 0, 0, -1, -1
-                                            i = _space(buf, i + 1, n)
-                                        start = i
-                                        i, kind, bits, is_int, value = _number(buf, i, n, pow_hi, pow_lo)
-                                        if kind == 0:
-                                            return FALLBACK, 0, 0, 0, -1, -1
-                                        if kind == 2:
-                                            if n_fix >= fixups.shape[0]:
-                                                return FULL, 0, 0, 0, -1, -1
-                                            fixups[n_fix, 0] = n_boxes
-                                            fixups[n_fix, 1] = column + k
-                                            fixups[n_fix, 2] = start
-                                            fixups[n_fix, 3] = i
-                                            n_fix += 1
-                                        numbers[n_boxes, column + k] = bits
-                                        i = _space(buf, i, n)
-                                    if width > 1:
-                                        if i >= n or buf[i] != 93:
-                                            return FALLBACK, 0, 0, 0, -1, -1
-                                        i += 1
-                                elif field == 8:  # num_pts: an int64 literal
-                                    i, kind, bits, is_int, value = _number(buf, i, n, pow_hi, pow_lo)
-                                    if kind == 0 or not is_int:
-                                        return FALLBACK, 0, 0, 0, -1, -1
-                                    num_pts[n_boxes] = value
-                                else:  # strings
-                                    if i >= n or buf[i] != 34:
-                                        return FALLBACK, 0, 0, 0, -1, -1
-                                    end = _plain_string(buf, i, n)
-                                    if end < 0:
-                                        return FALLBACK, 0, 0, 0, -1, -1
-                                    length = end - i - 2
-                                    if field == 5:  # sample_token: the key it is listed under
-                                        if length != key_length or not _same_bytes(buf, i + 1, key_start, length):
-                                            return FALLBACK, 0, 0, 0, -1, -1
-                                    elif field == 6:
-                                        code = _name_code(buf, i + 1, length, names, name_len)
-                                        if code < 0:
-                                            return FALLBACK, 0, 0, 0, -1, -1
-                                        codes[n_boxes, 0] = code
-                                    else:
-                                        code = _name_code(buf, i + 1, length, attrs, attr_len)
-                                        if code < 0:
-                                            return FALLBACK, 0, 0, 0, -1, -1
-                                        codes[n_boxes, 1] = code
-                                    i = end
-                                i = _space(buf, i, n)
-                                if i < n and buf[i] == 44:
-                                    i = _space(buf, i + 1, n)
-                                    continue
-                                if i < n and buf[i] == 125:
-                                    i += 1
-                                    break
-                                return FALLBACK, 0, 0, 0, -1, -1
-                            if (seen & 0xFF) != 0xFF:  # a required key is missing
-                                return FALLBACK, 0, 0, 0, -1, -1
-                            n_boxes += 1
-                            count += 1
-                            i = _space(buf, i, n)
-                            if i < n and buf[i] == 44:
-                                i = _space(buf, i + 1, n)
-                                continue
-                            if i < n and buf[i] == 93:
-                                i += 1
-                                break
-                            return FALLBACK, 0, 0, 0, -1, -1
-                    sample_count[n_samples] = count
-                    n_samples += 1
+                while True:  # boxes
+                    if n_boxes >= num_pts.shape[0]:
+                        return FULL
+                    status, i, n_fix = _box(buf, i, n, key_start, key_length, n_boxes, keys, key_len, names,
+                                            name_len, attrs, attr_len, pow_hi, pow_lo, translation, size, rotation,
+                                            velocity, score, codes, num_pts, fixups, n_fix)
+                    if status != OK:
+                        return status
+                    n_boxes += 1
+                    count += 1
                     i = _space(buf, i, n)
                     if i < n and buf[i] == 44:
                         i = _space(buf, i + 1, n)
                         continue
-                    if i < n and buf[i] == 125:
+                    if i < n and buf[i] == 93:
                         i += 1
                         break
-                    return FALLBACK, 0, 0, 0, -1, -1
-        else:
-            return FALLBACK, 0, 0, 0, -1, -1
-        i = _space(buf, i, n)
-        if i < n and buf[i] == 44:
-            i = _space(buf, i + 1, n)
-            continue
-        if i < n and buf[i] == 125:
-            i += 1
-            break
-        return FALLBACK, 0, 0, 0, -1, -1
-    if _space(buf, i, n) != n or meta_start < 0 or not seen_results:
-        return FALLBACK, 0, 0, 0, -1, -1
-    return OK, n_samples, n_boxes, n_fix, meta_start, meta_end
+                    return FALLBACK
+            sample_count[n_samples] = count
+            n_samples += 1
+            phase = _AFTER_SAMPLE
+            if i >= limit:
+                state[0], state[1], state[2], state[3], state[4] = phase, i, n_samples, n_boxes, n_fix
+                return PAUSED
+        elif phase == _AFTER_SAMPLE:
+            i = _space(buf, i, n)
+            if i < n and buf[i] == 44:
+                i = _space(buf, i + 1, n)
+                phase = _SAMPLE_KEY
+            elif i < n and buf[i] == 125:
+                i += 1
+                phase = _AFTER_VALUE
+            else:
+                return FALLBACK
+        else:  # _AFTER_VALUE: a top-level member ended
+            i = _space(buf, i, n)
+            if i < n and buf[i] == 44:
+                i = _space(buf, i + 1, n)
+                phase = _TOP_KEY
+            elif i < n and buf[i] == 125:
+                i = _space(buf, i + 1, n)
+                if i != n or state[6] <= 0 or not state[7]:
+                    return FALLBACK  # something after the object, or no meta / results
+                state[0], state[1], state[2], state[3], state[4] = phase, i, n_samples, n_boxes, n_fix
+                return OK
+            else:
+                return FALLBACK

@@ -12,11 +12,12 @@ one reads (tests/eval/test_results_scan.py compares them).
 from __future__ import annotations
 
 import functools
+import mmap
 
 import msgspec
 import numpy as np
 
-from .._kernels.json_results import FIELDS, FULL, OK, powers_of_ten, scan_results_kernel
+from .._kernels.json_results import FIELDS, FULL, OK, PAUSED, powers_of_ten, scan_results_kernel
 from ..data.categories import ATTRIBUTE_NAMES, DETECTION_CLASSES
 from .containers import EvalBoxes
 
@@ -42,18 +43,57 @@ def _tables() -> tuple:
     return (*_padded(FIELDS), *_padded(DETECTION_CLASSES), *_padded(("", *ATTRIBUTE_NAMES)), *powers_of_ten())
 
 
-def _scan(buf: np.ndarray, samples: int, fixups: int):
+#: The number fields in the kernel's field-code order (FIELDS[:5]), as the outputs are named.
+_NUMBERS = ("translation", "size", "rotation", "velocity", "score")
+
+#: Bytes scanned between two releases of the pages read (a memory-mapped file never sits in memory whole).
+_WINDOW = 16 << 20
+
+
+def _scan(buf: np.ndarray, data, samples: int, fixups: int):
+    """One scan with room for ``samples`` samples and ``fixups`` fix-ups: (status, outputs...)."""
     boxes = buf.size // _MIN_BOX_BYTES + 1
-    numbers = np.empty((boxes, 13), dtype=np.uint64)  # pages touched only where written
-    codes = np.empty((boxes, 2), dtype=np.int64)
-    num_pts = np.empty(boxes, dtype=np.int64)
+    # (pages of these are touched only where written)
+    out = {"translation": np.empty((boxes, 3), np.uint64), "size": np.empty((boxes, 3), np.uint64),
+           "rotation": np.empty((boxes, 4), np.uint64), "velocity": np.empty((boxes, 2), np.uint64),
+           "score": np.empty(boxes, np.uint64), "codes": np.empty((boxes, 2), np.int64),
+           "num_pts": np.empty(boxes, np.int64)}
     sample_span = np.empty((samples, 2), dtype=np.int64)
     sample_count = np.empty(samples, dtype=np.int64)
-    fix = np.empty((fixups, 4), dtype=np.int64)
-    status, n_samples, n_boxes, n_fix, meta_start, meta_end = scan_results_kernel(
-        buf, *_tables(), numbers, codes, num_pts, sample_span, sample_count, fix)
-    return (status, numbers[:n_boxes], codes[:n_boxes], num_pts[:n_boxes], sample_span[:n_samples],
-            sample_count[:n_samples], fix[:n_fix], meta_start, meta_end)
+    fix = np.empty((fixups, 5), dtype=np.int64)
+    state = np.zeros(8, dtype=np.int64)
+    release = _PageRelease(data)
+    keys: list[bytes] = []  # copied while their pages are in memory
+    status = PAUSED
+    while status == PAUSED:
+        status = scan_results_kernel(buf, int(state[1]) + _WINDOW, state, *_tables(), *out.values(), sample_span,
+                                     sample_count, fix)
+        keys.extend(bytes(buf[a:b]) for a, b in sample_span[len(keys):int(state[2])].tolist())
+        release.upto(int(state[1]))
+    n_samples, n_boxes, n_fix = (int(v) for v in state[2:5])
+    return (status, {k: v[:n_boxes] for k, v in out.items()}, keys, sample_count[:n_samples], fix[:n_fix],
+            int(state[5]), int(state[6]))
+
+
+class _PageRelease:
+    """Drop the pages of a memory map before an offset (read already; a later read faults them in
+    again). A no-op for bytes or where ``madvise`` is missing."""
+
+    def __init__(self, data) -> None:
+        self.data = data if isinstance(data, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED") else None
+        self.done = 0
+
+    def upto(self, offset: int) -> None:
+        if self.data is None:
+            return
+        end = offset - offset % mmap.PAGESIZE
+        if end > self.done:
+            try:
+                self.data.madvise(mmap.MADV_DONTNEED, self.done, end - self.done)
+            except OSError:
+                self.data = None
+                return
+            self.done = end
 
 
 def scan_results(data, max_boxes: int) -> tuple[EvalBoxes, dict] | None:
@@ -64,39 +104,39 @@ def scan_results(data, max_boxes: int) -> tuple[EvalBoxes, dict] | None:
     Parameters
     ----------
     data : bytes or mmap.mmap
-        The file's content.
+        The file's content (a map's pages are released as they are read).
     max_boxes : int
         Boxes allowed per sample (more: None).
     """
     buf = np.frombuffer(data, dtype=np.uint8)
     if buf.size == 0:
         return None
-    status, *out = _scan(buf, buf.size // 2000 + 64, 1 << 16)
+    status, *out = _scan(buf, data, buf.size // 2000 + 64, 1 << 16)
     if status == FULL:  # more samples or fix-ups than guessed: once more with room for any
-        status, *out = _scan(buf, buf.size // 6 + 1, (buf.size // _MIN_BOX_BYTES + 1) * 13)
+        status, *out = _scan(buf, data, buf.size // 6 + 1, (buf.size // _MIN_BOX_BYTES + 1) * 13)
     if status != OK:
         return None
-    bits, codes, num_pts, sample_span, sample_count, fixups, meta_start, meta_end = out
+    columns, keys, sample_count, fixups, meta_start, meta_end = out
     try:
-        tokens = [bytes(buf[a:b]).decode() for a, b in sample_span.tolist()]
+        tokens = [key.decode() for key in keys]
         meta = msgspec.json.decode(buf[meta_start:meta_end])
     except (UnicodeDecodeError, msgspec.DecodeError, RecursionError):
         return None
     if not tokens or len(set(tokens)) != len(tokens) or not isinstance(meta, dict) or \
             int(sample_count.max()) > max_boxes:
         return None
-    numbers = bits.view(np.float64)
-    for box, column, start, end in fixups.tolist():
-        numbers[box, column] = float(bytes(buf[start:end]))
-    label = codes[:, 0].astype(np.int16)
-    attribute = (codes[:, 1] - 1).astype(np.int8)  # row 0 is "": -1
-    translation = np.ascontiguousarray(numbers[:, 0:3])
-    size = np.ascontiguousarray(numbers[:, 3:6])
-    rotation = np.ascontiguousarray(numbers[:, 6:10])
-    velocity = np.ascontiguousarray(numbers[:, 10:12])
-    score = np.ascontiguousarray(numbers[:, 12])
-    del numbers, bits
-    sample = np.repeat(np.arange(len(tokens), dtype=np.int64), sample_count)
-    return EvalBoxes(sample_tokens=tuple(tokens), sample=sample, translation=translation, size=size,
-                     rotation=rotation, velocity=velocity, label=label, attribute=attribute, score=score,
-                     num_pts=np.ascontiguousarray(num_pts)), meta
+    values = {name: columns[name].view(np.float64) for name in _NUMBERS}
+    for box, field, k, start, end in fixups.tolist():
+        column = values[_NUMBERS[field]]
+        value = float(bytes(buf[start:end]))
+        if column.ndim == 1:
+            column[box] = value
+        else:
+            column[box, k] = value
+    codes = columns["codes"]
+    return EvalBoxes(
+        sample_tokens=tuple(tokens), sample=np.repeat(np.arange(len(tokens), dtype=np.int64), sample_count),
+        translation=values["translation"], size=values["size"], rotation=values["rotation"],
+        velocity=values["velocity"], score=values["score"], label=codes[:, 0].astype(np.int16),
+        attribute=(codes[:, 1] - 1).astype(np.int8),  # row 0 of the names is "": -1
+        num_pts=columns["num_pts"]), meta
