@@ -7,7 +7,7 @@ up to ``--preds-per-sample``) is evaluated
 * by the devkit (``.venv-devkit``): ``NuScenes(...)`` + ``DetectionEval(...)`` +
   ``main(render_curves=False)``, and its ``evaluate()`` step alone;
 * by depthlabels: the CLI as a user runs it (``depthlabels eval RESULTS --dataroot ...``, default
-  options, which read the ground truth and decode the results in two processes), the library
+  options, which read the ground truth in a forked process while decoding the results), the library
   from the tables (``load_gt`` + ``evaluate`` + writing the JSON files, sequential), from a GT
   JSON file (``depthlabels gt`` output), and its evaluate step alone (matching + metrics, the
   devkit's ``evaluate()`` scope);
@@ -86,7 +86,7 @@ def _run(cmd: list[str]) -> tuple[dict, float, float]:
 
 def _summed_pss_peak(cmd: list[str]) -> float | None:
     """Run ``cmd`` once more, sampling every 20 ms the summed PSS (MiB) of it and its children (the
-    CLI forks two readers: their peak RSS alone hides what they hold together); None off Linux."""
+    CLI forks a reader: the peak RSS of one process hides what they hold together); None off Linux."""
     if not Path("/proc/self/smaps_rollup").exists():
         return None
 
@@ -216,7 +216,7 @@ def main() -> None:
                                 str(work / "ours_cli_pss"), ""])
     print(f"fastest of {args.repeats} runs each (ours), {args.devkit_repeats} (devkit); wall time of the process")
     print(f"ours (CLI):     total {ours_c_wall:7.2f} s (`depthlabels eval --dataroot`, default options: the "
-          f"convention check, GT and results read in parallel), peak {ours_c_rss:7.0f} MiB (the largest process)")
+          f"convention check, GT read in a forked process), peak {ours_c_rss:7.0f} MiB (the largest process)")
     print(f"ours (tables):  total {ours_t_wall:7.2f} s (GT {ours_t['gt_s']:.2f} s, eval + write "
           f"{ours_t['eval_and_write_s']:.2f} s), evaluate step {ours_t['evaluate_s']:.3f} s, peak {ours_t_rss:7.0f} MiB")
     print(f"ours (GT JSON): total {ours_g_wall:7.2f} s (GT {ours_g['gt_s']:.2f} s), evaluate step "
