@@ -57,3 +57,26 @@ def test_warnings_of_both_processes_arrive(synth_root, tmp_path):
     with pytest.raises(ResultsError, match="strict"):
         pipeline.run_evaluation(path, tmp_path / "o", dataroot=synth_root, version="v1.0-mini", split="mini_val",
                                 strict=True)
+
+
+@pytest.mark.parametrize("forked", [True, False])
+def test_warnings_come_in_the_sequential_order(tmp_path, monkeypatch, forked):
+    # the ground truth's (read in the child) before the results' (decoded here), as a sequential run
+    from depthlabels.data.synth import synthetic_results, synthetic_tables, write_results, write_tables
+
+    if not forked:
+        monkeypatch.setattr(pipeline, "_can_fork", lambda: False)
+    elif not pipeline._can_fork():
+        pytest.skip("needs fork and two cores")
+    ds = synthetic_tables(2, 3, 4, "v1.0-mini", boxes_per_sample=8, sweeps=0)  # mini_val names 2 scenes: 1 absent
+    write_tables(tmp_path / "d", ds)
+    doc = synthetic_results(ds, seed=1)
+    first = next(boxes for boxes in doc["results"].values() if boxes)[0]
+    first["detection_score"] = 2.0
+    results = write_results(tmp_path / "r.json", doc)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        pipeline.run_evaluation(results, tmp_path / "o", dataroot=tmp_path / "d", version="v1.0-mini",
+                                split="mini_val", convention_check=False, subset=True)
+    odd = [str(w.message) for w in caught if issubclass(w.category, EvalInputWarning)]
+    assert len(odd) == 2 and "absent" in odd[0] and "detection_score above 1" in odd[1], odd
