@@ -138,6 +138,7 @@ def sample_record(job: "PrecomputeJob", sample, points: np.ndarray | None, spec)
     from .store import SampleRecord, box_fields, box_rows, quantize_points
 
     t = sample_targets(sample, job.config, image_size=job.image_size, targets=job.targets, points=points)
+    lidar2img, sizes = sample.lidar2img, sample.image_sizes  # (properties that stack on each call)
     maps = {"depth": t.depth, "bins": t.bins}
     if t.lidar_depth is not None:
         maps["lidar_depth"] = t.lidar_depth
@@ -147,22 +148,21 @@ def sample_record(job: "PrecomputeJob", sample, points: np.ndarray | None, spec)
     labels = gt.labels(job.classes)
     pts = counts = None
     if spec.has_points:
-        sizes = sample.image_sizes
         if np.max(sizes) * spec.points_uv_scale >= 65536:
             raise DatasetError(f"sample {sample.token!r}: a camera of {sizes.max()} px exceeds the store's "
                                f"fixed-point range for projected points (scale {spec.points_uv_scale})")
-        uvs, depths = project_points(points, sample.lidar2img, sizes, job.config.depth_min, job.config.depth_max)
+        uvs, depths = project_points(points, lidar2img, sizes, job.config.depth_min, job.config.depth_max)
         pts = quantize_points(np.concatenate(uvs), np.concatenate(depths), spec.points_uv_scale,
                               spec.points_depth_scale)
         counts = np.array([len(d) for d in depths], dtype=np.int64)
     return SampleRecord(
         maps={name: maps[name] for name in spec.image_arrays},
-        lidar2img=sample.lidar2img,
+        lidar2img=lidar2img,
         lidar2cam=np.stack([c.lidar2cam for c in sample.cameras]),
-        camera_size=sample.image_sizes,
+        camera_size=sizes,
         lidar_pose=np.stack([sample.lidar.lidar2ego, sample.lidar.ego2global]),
         timestamp=int(sample.timestamp),
-        boxes3d=np.c_[gt.boxes, gt.velocity],
+        boxes3d=np.concatenate([gt.boxes, gt.velocity], axis=1),
         box_fields=box_fields(labels, gt.num_lidar_pts, gt.num_radar_pts, gt.visibility),
         boxes2d=box_rows(t.boxes2d, t.valid, t.box_depth, labels),
         points=pts,
@@ -454,7 +454,7 @@ def precompute(
                             targets=kinds, image_size=size, cameras=tuple(tables.channels()), classes=classes,
                             run_id=uuid.uuid4().hex)
         first = _load(job, tables, tokens[0])
-        box_counts = [len(tables.sample_annotations(t)) for t in tokens]
+        box_counts = _annotation_counts(tables, tokens)
         dataset = {"version": str(version), "split": _split_attr(split), "dataroot": str(dataroot)}
     sizes = first.image_sizes
     if size is None:
@@ -528,6 +528,15 @@ def precompute(
         seconds=seconds, bytes_total=sizes_on_disk["total"], bytes_per_sample=per_sample_bytes(out),
         resumed=state.resumed, workers=used, shards=len(units),
     )
+
+
+def _annotation_counts(tables, tokens: Sequence[str]) -> np.ndarray:
+    """(N,) int64 annotations of each sample (every category: an upper bound of its stored boxes), counted
+    on the table's columns (no record is built)."""
+    columns = tables.annotation_columns()
+    rows = tables.rows("sample")
+    per_row = np.bincount(columns.sample, minlength=len(rows))
+    return per_row[np.fromiter(map(rows.__getitem__, tokens), dtype=np.int64, count=len(tokens))]
 
 
 def _existing_shard_size(out: Path) -> int | None:

@@ -11,6 +11,7 @@ chunk instead of zarr's per-call machinery, and every failure names what it foun
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import uuid
@@ -34,6 +35,7 @@ def crc32c(data) -> int:
     return int(google_crc32c.value(bytes(data) if isinstance(data, memoryview) else data))
 
 
+@functools.lru_cache(maxsize=None)
 def _blosc(cname: str, clevel: int, shuffle: str):
     from numcodecs import Blosc
 

@@ -113,6 +113,18 @@ def quantize_points(uv: np.ndarray, depth: np.ndarray, uv_scale: int, depth_scal
     return out
 
 
+def _as_float16(values: np.ndarray) -> np.ndarray:
+    """``values.astype(np.float16)``, bit for bit; float32 through a kernel (numpy's cast is a slow scalar loop)."""
+    if values.dtype != np.float32:
+        return values.astype(np.float16, copy=False)
+    from .._kernels.halffloat import float16_bits_kernel
+
+    flat = np.ascontiguousarray(values).reshape(-1)
+    out = np.empty(flat.size, dtype=np.uint16)
+    float16_bits_kernel(flat.view(np.uint32), out)
+    return out.view(np.float16).reshape(values.shape)
+
+
 class ShardWriter:
     """Writes one shard of a store: :meth:`add` each of its samples in order, then :meth:`commit`.
 
@@ -156,7 +168,7 @@ class ShardWriter:
         if value.shape != layout.item_shape:
             raise StoreError(f"{self.root}: sample {index}: array {name!r} has shape {value.shape}, "
                              f"expected {layout.item_shape}")
-        value = value.astype(layout.dtype, copy=False)
+        value = _as_float16(value) if layout.dtype == np.float16 else value.astype(layout.dtype, copy=False)
         self._files[name].add(index - self.lo, encode_chunk(value, layout.compressor))
         self.nbytes += value.nbytes
 
@@ -209,7 +221,7 @@ class ShardWriter:
         fields = np.asarray(record.box_fields, dtype=np.int64).reshape(-1, _BOX_FIELDS)
         if len(fields) != len(boxes):
             raise StoreError(f"{self.root}: sample {index}: {len(boxes)} boxes but {len(fields)} box field rows")
-        start3d = self._append_rows("boxes3d", index, np.c_[boxes, fields.astype(np.float64)])
+        start3d = self._append_rows("boxes3d", index, np.concatenate([boxes, fields.astype(np.float64)], axis=1))
         rows2d = np.asarray(record.boxes2d, dtype=np.float32).reshape(-1, len(BOX_COLUMNS))
         start2d = self._append_rows("boxes2d", index, rows2d)
         sizes = np.asarray(record.camera_size, dtype=np.int64).reshape(len(spec.cameras), 2)
