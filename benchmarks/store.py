@@ -4,7 +4,8 @@ Format 1 (one file per sample per array, no checksums) is the code of the last c
 format 2, extracted with ``git archive`` into a temporary directory and run in subprocesses
 with ``PYTHONPATH`` pointing at it. Measured, in this order:
 
-* compute only: load + targets of a sample in this process, nothing written (the anchor);
+* compute only: opening the tables, then load + targets of a sample in this process, nothing
+  written (the anchor: over the dataset, the tables' opening + N samples at its rate);
 * precompute with 2 workers into a format-1 and a format-2 store (wall time), then format 2
   with 1 worker (throughput against the anchor);
 * files and bytes on disk of both stores (apparent bytes = bytes written; ``du`` = blocks);
@@ -145,18 +146,21 @@ def _disk(path: Path) -> tuple[int, int, int]:
     return files, apparent, blocks
 
 
-def _anchor(root: Path, config, count: int) -> float:
-    """Samples/s of load + targets in this process (nothing written), over ``count`` samples."""
+def _anchor(root: Path, config, count: int) -> tuple[float, float]:
+    """Compute only, in this process (nothing written): (seconds to open the tables, samples/s of load +
+    targets over ``count`` samples)."""
     from depthlabels.data import DETECTION_CLASSES, NuScenesTables, load_sample
     from depthlabels.precompute import sample_targets
 
+    t0 = time.perf_counter()
     tables = NuScenesTables(root, VERSION)
+    opening = time.perf_counter() - t0
     tokens = tables.sample_tokens()[:count]
     sample_targets(load_sample(tables, tokens[0], classes=DETECTION_CLASSES, min_points=None), config)
     t0 = time.perf_counter()
     for token in tokens:
         sample_targets(load_sample(tables, token, classes=DETECTION_CLASSES, min_points=None), config)
-    return len(tokens) / (time.perf_counter() - t0)
+    return opening, len(tokens) / (time.perf_counter() - t0)
 
 
 def _precompute2(root: Path, out: Path, config, workers: int) -> float:
@@ -307,7 +311,7 @@ def main() -> None:
             p.unlink()
 
     _format1(old_code, "warm", str(root), VERSION)
-    anchor = _anchor(root, config, min(args.anchor_samples, n))
+    opening, anchor = _anchor(root, config, min(args.anchor_samples, n))
     if reuse:
         f1_w2 = f2_w2 = f2_w1 = float("nan")
     else:
@@ -331,11 +335,17 @@ def main() -> None:
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"dataset {root}: {n} samples x 6 cameras, 1600x900, stride {STRIDE}; {cores} cores; format 1 = {rev}")
-    print(f"compute only (load + targets, {min(args.anchor_samples, n)} samples): {anchor:.1f} samples/s")
+    print(f"compute only (load + targets, {min(args.anchor_samples, n)} samples): {anchor:.1f} samples/s; opening the "
+          f"tables: {opening:.1f} s")
     print(f"precompute --workers 2: format 1 {f1_w2:.1f} s, format 2 {f2_w2:.1f} s -> format 2 / format 1 wall "
           f"time {f2_w2 / f1_w2:.2f} (want <= 1)")
-    print(f"precompute --workers 1, format 2: {f2_w1:.1f} s = {n / f2_w1:.1f} samples/s -> "
-          f"{n / f2_w1 / anchor:.2f} of compute only (want >= 0.6)")
+    # compute only over the whole dataset = opening the tables + n samples at the anchor's rate: precompute
+    # cannot load a sample without the tables, so the anchor's work includes opening them once
+    compute_only = opening + n / anchor
+    print(f"precompute --workers 1, format 2: {f2_w1:.1f} s = {n / f2_w1:.1f} samples/s; compute only over the "
+          f"{n} samples: {compute_only:.1f} s (tables {opening:.1f} s + {n / anchor:.1f} s) -> "
+          f"{compute_only / f2_w1:.2f} of compute only (want >= 0.6; against the samples alone, without the "
+          f"tables: {n / f2_w1 / anchor:.2f})")
     for name, (files, apparent, blocks) in (("format 1", disk1), ("format 2", disk2)):
         print(f"{name}: {files} files ({files / n:.4f} per sample, want <= 0.02), {apparent / 1e6:.1f} MB written, "
               f"{blocks / 1e6:.1f} MB on disk (du / written {blocks / max(apparent, 1):.2f}, want <= 1.25)")

@@ -34,6 +34,7 @@ from .targets import parse_targets
 __all__ = [
     "sample_targets",
     "project_points",
+    "projected_point_rows",
     "sample_record",
     "PrecomputeJob",
     "PrecomputeSummary",
@@ -120,17 +121,87 @@ def project_points(points: np.ndarray, lidar2img: np.ndarray, image_sizes: np.nd
     depth : list of C ndarrays (P_c,) float64
         Metres, within ``[depth_min, depth_max]``.
     """
+    _, uvs, depths = _projected(points, lidar2img, image_sizes, depth_min, depth_max)
+    return uvs, depths
+
+
+def _projected(points, lidar2img, image_sizes, depth_min, depth_max):
+    """:func:`project_points`, and the rows of ``points`` each camera keeps (C ascending int64 arrays)."""
     xyz1 = np.c_[np.asarray(points, dtype=np.float64)[:, :3], np.ones(len(points))]
-    uvs, depths = [], []
+    kept, uvs, depths = [], [], []
     for cam, (h, w) in zip(lidar2img, image_sizes):
         p = xyz1 @ cam[:3].T
         d = p[:, 2]
-        ok = (d >= depth_min) & (d <= depth_max)
+        ok = np.flatnonzero((d >= depth_min) & (d <= depth_max))
         u, v = p[ok, 0] / d[ok], p[ok, 1] / d[ok]
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        kept.append(ok[inside])
         uvs.append(np.c_[u[inside], v[inside]])
         depths.append(d[ok][inside])
-    return uvs, depths
+    return kept, uvs, depths
+
+
+def projected_point_rows(points: np.ndarray, lidar2img: np.ndarray, image_sizes: np.ndarray, boxes: np.ndarray,
+                         depth_min: float, depth_max: float, token: str = ""):
+    """The rows a store keeps of one sample's LiDAR points: each camera's projected points with the 3D box
+    that contains each (one row per containing box, a row with -1 for none).
+
+    Parameters
+    ----------
+    points : ndarray (P, 3+) float
+        LiDAR frame (m).
+    lidar2img : ndarray (C, 4, 4) float64
+        Source image frame.
+    image_sizes : ndarray (C, 2) int
+        Source (H, W) pixels.
+    boxes : ndarray (N, 7) float64
+        The sample's stored boxes (LiDAR frame); the box rows index them.
+    depth_min, depth_max : float
+        Depth range kept (m).
+    token : str
+        The sample, for the error message.
+
+    Returns
+    -------
+    uv : ndarray (R, 2) float64
+        Source pixels, camera-major, then by point row; a point in k > 1 boxes has k equal rows.
+    depth : ndarray (R,) float64
+        Metres.
+    box : ndarray (R,) int64
+        Row of ``boxes`` containing the point (:func:`depthlabels.raster.point_box_pairs`, the
+        object-lidar target's test), ascending within one point; -1 = none.
+    counts : ndarray (C,) int64
+        Rows per camera.
+
+    Raises
+    ------
+    DatasetError
+        More boxes than the int16 box rows can name (32768).
+    """
+    from .raster import point_box_pairs
+    from .store import MAX_POINT_BOX
+
+    if len(boxes) > MAX_POINT_BOX + 1:
+        raise DatasetError(f"sample {token!r}: {len(boxes)} boxes; a store names the box of each LiDAR point "
+                           f"in int16 (at most {MAX_POINT_BOX + 1} boxes a sample)")
+    kept, uvs, depths = _projected(points, lidar2img, image_sizes, depth_min, depth_max)
+    seen = np.unique(np.concatenate(kept)) if kept else np.zeros(0, np.int64)
+    pair_point, pair_box = point_box_pairs(np.asarray(points)[seen], boxes)  # (rows of `seen`, box)
+    starts = np.searchsorted(pair_point, np.arange(len(seen)))  # each point has >= 1 pair, in point order
+    ends = np.append(starts[1:], len(pair_point))
+    out_uv, out_depth, out_box, counts = [], [], [], []
+    for rows, uv, depth in zip(kept, uvs, depths):
+        at = np.searchsorted(seen, rows)
+        k = ends[at] - starts[at]
+        repeat = np.repeat(np.arange(len(rows)), k)
+        first = np.repeat(starts[at] - np.concatenate([[0], np.cumsum(k)[:-1]]), k)
+        out_uv.append(uv[repeat])
+        out_depth.append(depth[repeat])
+        out_box.append(pair_box[first + np.arange(len(repeat))])
+        counts.append(len(repeat))
+    c = len(kept)
+    return (np.concatenate(out_uv) if c else np.zeros((0, 2)), np.concatenate(out_depth) if c else np.zeros(0),
+            np.concatenate(out_box) if c else np.zeros(0, np.int64), np.array(counts, dtype=np.int64))
 
 
 def sample_record(job: "PrecomputeJob", sample, points: np.ndarray | None, spec):
@@ -146,15 +217,15 @@ def sample_record(job: "PrecomputeJob", sample, points: np.ndarray | None, spec)
         maps["object_lidar_depth"] = t.object_lidar_depth
     gt = sample.gt
     labels = gt.labels(job.classes)
-    pts = counts = None
+    pts = counts = boxes = None
     if spec.has_points:
         if np.max(sizes) * spec.points_uv_scale >= 65536:
             raise DatasetError(f"sample {sample.token!r}: a camera of {sizes.max()} px exceeds the store's "
                                f"fixed-point range for projected points (scale {spec.points_uv_scale})")
-        uvs, depths = project_points(points, lidar2img, sizes, job.config.depth_min, job.config.depth_max)
-        pts = quantize_points(np.concatenate(uvs), np.concatenate(depths), spec.points_uv_scale,
-                              spec.points_depth_scale)
-        counts = np.array([len(d) for d in depths], dtype=np.int64)
+        assert spec.points_box  # precompute makes every store with points with their boxes
+        uv, depth, boxes, counts = projected_point_rows(points, lidar2img, sizes, gt.boxes, job.config.depth_min,
+                                                        job.config.depth_max, sample.token)
+        pts = quantize_points(uv, depth, spec.points_uv_scale, spec.points_depth_scale)
     return SampleRecord(
         maps={name: maps[name] for name in spec.image_arrays},
         lidar2img=lidar2img,
@@ -167,6 +238,7 @@ def sample_record(job: "PrecomputeJob", sample, points: np.ndarray | None, spec)
         boxes2d=box_rows(t.boxes2d, t.valid, t.box_depth, labels),
         points=pts,
         point_counts=counts,
+        point_boxes=boxes,
     )
 
 
@@ -478,6 +550,7 @@ def precompute(
         config=config, cameras=job.cameras, image_size=frame, output_shape=(out_h, out_w), targets=kinds,
         box_names=classes, shard_size=per_shard, box_rows_per_shard=round_rows(int(shard_rows.max())),
         maps=bool(maps), points_uv_scale=uv_scale, points_depth_scale=depth_scale,
+        points_box="lidar" in kinds or "object-lidar" in kinds,
         dataset=dataset,
         image=image_info,
     )

@@ -31,7 +31,9 @@ __all__ = [
     "lidar_depth_map",
     "projected_lidar_depth_map",
     "points_in_boxes",
+    "point_box_pairs",
     "object_lidar_depth",
+    "projected_object_lidar_depth",
 ]
 
 #: Below this many output cells (M·H_out·W_out) one thread is faster than waking the pool
@@ -317,6 +319,40 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return out
 
 
+def point_box_pairs(points: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every (point, box) pair where the box contains the point, with the test of :func:`object_lidar_depth`.
+
+    A point inside several (overlapping) boxes gives one pair per box; a point inside none gives
+    one pair with box -1. This is what a store keeps with its projected points (``points_box``),
+    so that :func:`projected_object_lidar_depth` can make the ``object-lidar`` target from them.
+
+    Parameters
+    ----------
+    points : array_like of shape (P, 3+)
+        LiDAR-frame points (m); columns after x, y, z are ignored.
+    boxes : array_like of shape (N, 7+)
+        LiDAR-frame boxes ``[x, y, z, l, w, h, yaw]`` (z = gravity centre); a point is inside when
+        ``|local x| <= l/2``, ``|local y| <= w/2``, ``|local z| <= h/2`` (faces included).
+
+    Returns
+    -------
+    point : ndarray of shape (K,), int64
+        Row of ``points``, ascending (K >= P: every point at least once).
+    box : ndarray of shape (K,), int64
+        Row of ``boxes`` containing it (ascending for one point), -1 = none.
+
+    Examples
+    --------
+    >>> point_box_pairs([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]], [[0, 0, 0, 2, 1, 1, 0.0], [0.5, 0, 0, 2, 1, 1, 0.0]])
+    (array([0, 0, 1]), array([ 0,  1, -1]))
+    """
+    pts = parse_points(points)
+    b = parse_boxes(boxes, allow_nonfinite=True)
+    if not pts.shape[0]:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return kernels.point_box_pairs_kernel(pts, b)
+
+
 def object_lidar_depth(
     depth: np.ndarray,
     owner: np.ndarray,
@@ -385,4 +421,97 @@ def object_lidar_depth(
     out = dep.copy()
     if m and pts.shape[0] and top >= 0:
         kernels.object_lidar_kernel(own, index, b, pts, cams, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
+    return out
+
+
+def projected_object_lidar_depth(
+    depth: np.ndarray,
+    owner: np.ndarray,
+    uv: np.ndarray,
+    point_depth: np.ndarray,
+    camera: np.ndarray,
+    box: np.ndarray,
+    image_size: Sequence[int],
+    out_shape: tuple[int, int, float, float],
+    depth_min: float,
+    depth_max: float,
+    box_index: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`object_lidar_depth` of points already projected into the images, each with its 3D box.
+
+    Inside object j's mask (``owner == j``), a cell hit by points whose ``box`` is object j
+    (``box_index[j]``) takes their smallest ``float32`` depth; the mask's other cells keep the
+    centre depth, background stays 0. Points are kept and assigned to cells as in
+    :func:`projected_lidar_depth_map`. ``box`` comes from :func:`point_box_pairs` (a point in
+    two boxes appears twice, once with each), so on the (u, v, d) of ``geometry.project`` for
+    the same points and ``lidar2img`` this equals :func:`object_lidar_depth`; on a store's
+    fixed-point points (``TargetStore.lidar_points``) it differs only where the rounding moves a
+    point across a cell border or the depth range.
+
+    Any image augmentation (resize, crop, flip, rotation) moves ``uv`` only, so membership holds
+    for every augmented frame; a BEV augmentation (global rotation, scale, flip) moves boxes and
+    points together, so it changes neither the membership nor the pixels and depth of a point.
+
+    Parameters
+    ----------
+    depth : array_like of shape (M, H_out, W_out), float32
+        Object depth map of :func:`rasterize_boxes` (m, 0 = background).
+    owner : array_like of shape (M, H_out, W_out), int32
+        Owner map of :func:`rasterize_boxes` (-1 = background).
+    uv : array_like of shape (P, 2), float
+        Pixels ``[u, v]`` of each point in its camera's image (the frame of ``depth``).
+    point_depth : array_like of shape (P,), float
+        Camera z (m) of each point.
+    camera : array_like of shape (P,), int
+        Camera index of each point, ``0 <= camera < M``.
+    box : array_like of shape (P,), int
+        Box (a row of the boxes ``owner`` refers to through ``box_index``) containing the point
+        in 3D; -1 = none.
+    image_size : (int, int)
+        Image (H, W) in pixels.
+    out_shape : (int, int, float, float)
+        Output grid (H_out, W_out, cell_h, cell_w); must match ``depth.shape[1:]``.
+    depth_min, depth_max : float
+        Depth range (m) of the points used.
+    box_index : array_like of shape (K,), int, optional
+        Owner value j refers to box ``box_index[j]``. Default: the identity.
+
+    Returns
+    -------
+    ndarray of shape (M, H_out, W_out), float32
+
+    Examples
+    --------
+    >>> projected_object_lidar_depth([[[20.0, 0.0]]], [[[0, -1]]], [[5.0, 3.0], [6.0, 2.0]], [12.0, 9.5],
+    ...                              [0, 0], [0, -1], (16, 32), (1, 2, 16.0, 16.0), 1.0, 60.0)
+    array([[[12.,  0.]]], dtype=float32)
+    """
+    h_out, w_out, cell_h, cell_w = _parse_out_shape(out_shape)
+    img_h, img_w = parse_image_size(image_size)
+    lo, hi = _parse_depth_range(depth_min, depth_max)
+    dep = _array(depth, "depth", np.float32, (None, h_out, w_out))
+    m = dep.shape[0]
+    own = _array(owner, "owner", np.int32, (m, h_out, w_out))
+    pix = _array(uv, "uv", np.float64, (None, 2))
+    n = pix.shape[0]
+    d = _array(point_depth, "point_depth", np.float64, (n,))
+    cam = _array(camera, "camera", np.int64, (n,))
+    boxes_of = _array(box, "box", np.int64, (n,))
+    if n and (cam.min() < 0 or cam.max() >= m):
+        raise ConfigError(f"camera: expected indices 0..{m - 1}, got range [{cam.min()}, {cam.max()}]")
+    if n and boxes_of.min() < -1:
+        raise ConfigError(f"box: expected -1 (no box) or a box row, got {int(boxes_of.min())}")
+    top = int(own.max()) if own.size else -1
+    if own.size and int(own.min()) < -1:
+        raise ConfigError(f"owner: expected -1 (background) or a box index, got {int(own.min())}")
+    if box_index is None:
+        index = np.arange(max(top + 1, 0), dtype=np.int64)
+    else:
+        index = _array(box_index, "box_index", np.int64, (None,))
+        if top >= index.shape[0]:
+            raise ConfigError(f"owner: value {top} has no box (box_index has {index.shape[0]} entries)")
+    out = dep.copy()
+    if m and n and top >= 0:
+        kernels.projected_object_lidar_kernel(own, index, pix, d, cam, boxes_of, float(img_h), float(img_w),
+                                              cell_h, cell_w, lo, hi, out)
     return out

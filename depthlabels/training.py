@@ -9,8 +9,8 @@ makes them online:
 * a source: :class:`DatasetSource` — a dataset's samples through the data readers (nuScenes tables
   or an mmdet3d / BEVDet / PETR info pkl), held in memory as
   :class:`~depthlabels.data.SampleInfo` (cameras, GT boxes, LiDAR file); or :class:`StoreSource` —
-  a format-2 target store's per-sample geometry and projected LiDAR points (objects and ``lidar``
-  targets; no tables needed);
+  a format-2 target store's per-sample geometry and projected LiDAR points with their boxes
+  (objects, ``lidar`` and ``object-lidar`` targets; no tables needed);
 * :class:`OnlineTargets` — draws the augmentation of (seed, epoch, sample) (an
   :class:`~depthlabels.augment.ImageAugConfig` per camera frame, a
   :class:`~depthlabels.augment.BEVAugConfig` for the LiDAR frame) and makes the targets:
@@ -104,9 +104,10 @@ class StoreSource:
     ``source[i]`` is ``store.geometry(i)`` (:class:`~depthlabels.store.SampleGeometry`: source-frame
     ``lidar2img``, image sizes, GT boxes and their filter fields), for the store's done samples in
     store order. :meth:`points` gives the sample's LiDAR points as the store keeps them, projected
-    into the source images (a store made with ``--targets lidar``): enough for the ``lidar`` target
-    of any image augmentation, not for ``object-lidar`` (it needs the points in 3D). Images are not
-    in the store (use :class:`DatasetSource` for ``object-lidar`` or images).
+    into the source images, each with the row of the 3D box that contains it (a store made with
+    ``--targets lidar`` or ``object-lidar``): enough for the ``lidar`` and ``object-lidar``
+    targets of any image and BEV augmentation. Images are not in the store (use
+    :class:`DatasetSource` for images).
 
     Parameters
     ----------
@@ -128,7 +129,8 @@ class StoreSource:
 
     def points(self, index: int) -> dict[str, np.ndarray]:
         """The sample's projected LiDAR points, ``TargetStore.lidar_points``: ``uv`` (P, 2) source
-        pixels, ``depth`` (P,) m, ``camera`` (P,), ``counts`` (C,); ConfigError when the store has none."""
+        pixels, ``depth`` (P,) m, ``camera`` (P,), ``counts`` (C,), ``box`` (P,) (-1 = in no box; absent
+        in stores made before the ``points_box`` array); ConfigError when the store has none."""
         if not self.store.spec.has_points:
             raise ConfigError(f"{self.where}: the store holds no LiDAR points, so it cannot make the lidar targets "
                               "(precompute it with --targets objects,lidar, or use a DatasetSource)")
@@ -320,10 +322,12 @@ class OnlineTargets:
         epoch : int
         points : ndarray of shape (P, 3+) or dict, optional
             The sample's LiDAR points (LiDAR frame, metres), for the ``lidar`` / ``object-lidar``
-            targets; or, for ``lidar`` only, the points projected into the source images as
-            :meth:`StoreSource.points` gives them (``uv`` (P, 2) pixels, ``depth`` (P,) m,
-            ``camera`` (P,)): each camera frame's matrix moves ``uv`` to the augmented pixels and
-            :func:`~depthlabels.raster.projected_lidar_depth_map` makes the map.
+            targets; or the points projected into the source images as :meth:`StoreSource.points`
+            gives them (``uv`` (P, 2) pixels, ``depth`` (P,) m, ``camera`` (P,), and for
+            ``object-lidar`` ``box`` (P,), the row of the sample's boxes containing the point):
+            each camera frame's matrix moves ``uv`` to the augmented pixels and
+            :func:`~depthlabels.raster.projected_lidar_depth_map` /
+            :func:`~depthlabels.raster.projected_object_lidar_depth` make the maps.
         """
         aug = self.augmentation(sample, index, epoch)
         sizes = {f.size for f in aug.frames}
@@ -340,9 +344,10 @@ class OnlineTargets:
         if self.needs_points:
             if points is None:
                 raise ConfigError(f"OnlineTargets: targets {self.targets} need the sample's LiDAR points (points=)")
-            if projected and "object-lidar" in self.targets:
-                raise ConfigError(f"sample {sample.token!r}: the object-lidar target needs the LiDAR points in 3D "
-                                  "(point-in-box tests); projected points (a store's) make the lidar target only")
+            if projected and "object-lidar" in self.targets and "box" not in points:
+                raise ConfigError(f"sample {sample.token!r}: the object-lidar target needs the 3D box of each "
+                                  "projected point ('box'), which stores made before the points_box array lack: "
+                                  "rebuild the store with precompute --targets objects,object-lidar --overwrite")
             if not projected:
                 moved = np.asarray(points, dtype=np.float64) if identity else aug.bev.apply_points(points)
         kinds = ("objects",) if projected else self.targets
@@ -350,20 +355,21 @@ class OnlineTargets:
                                        num_points=arrays.num_points, visibility=arrays.visibility, points=moved,
                                        targets=kinds)
         if projected and self.needs_points:
-            lidar = _projected_lidar_targets(points, aug.frames, size, self.config)
-            targets = dataclasses.replace(targets, lidar_depth=lidar)
+            targets = _projected_lidar_targets(points, aug.frames, size, self.config, self.targets, targets)
         return AugmentedSample(sample.token, aug, lidar2img, boxes, size, targets, moved)
 
 
 def _projected_lidar_targets(points: Mapping[str, np.ndarray], frames: Sequence[CameraFrame],
-                             size: tuple[int, int], config: DepthConfig) -> np.ndarray:
-    """(M, H_out, W_out) float32 ``lidar`` target from source-pixel points moved by each camera's frame.
+                             size: tuple[int, int], config: DepthConfig, kinds: Sequence[str],
+                             targets: DepthTargets) -> DepthTargets:
+    """``targets`` with the ``lidar`` / ``object-lidar`` maps (M, H_out, W_out) float32 of ``kinds`` made from
+    source-pixel points moved by each camera's frame (``object-lidar``: with each point's ``box``).
 
-    A BEV augmentation moves the points and ``lidar2img`` together, so it leaves their pixels as
-    they are; only the image augmentation (``frame.matrix``, source → augmented pixels) applies.
-    Depth is camera z, which an image augmentation does not change.
+    A BEV augmentation moves the points, boxes and ``lidar2img`` together, so it leaves their pixels
+    and box memberships as they are; only the image augmentation (``frame.matrix``, source →
+    augmented pixels) applies. Depth is camera z, which an image augmentation does not change.
     """
-    from .raster import projected_lidar_depth_map
+    from .raster import projected_lidar_depth_map, projected_object_lidar_depth
 
     missing = sorted({"uv", "depth", "camera"} - set(points))
     if missing:
@@ -378,8 +384,15 @@ def _projected_lidar_targets(points: Mapping[str, np.ndarray], frames: Sequence[
     a = mats[camera]  # (P, 3, 3)
     h = np.einsum("pij,pj->pi", a[:, :, :2], uv) + a[:, :, 2]  # A @ [u, v, 1]
     moved = h[:, :2] / h[:, 2:3]
-    return projected_lidar_depth_map(moved, points["depth"], camera, len(frames), size, config.output_shape(size),
-                                     config.depth_min, config.depth_max)
+    grid = config.output_shape(size)
+    if "lidar" in kinds:
+        targets = dataclasses.replace(targets, lidar_depth=projected_lidar_depth_map(
+            moved, points["depth"], camera, len(frames), size, grid, config.depth_min, config.depth_max))
+    if "object-lidar" in kinds:  # owner j is row j of the sample's boxes, as the stored box rows are
+        targets = dataclasses.replace(targets, object_lidar_depth=projected_object_lidar_depth(
+            targets.depth, targets.owner, moved, points["depth"], camera, points["box"], size, grid,
+            config.depth_min, config.depth_max))
+    return targets
 
 
 # -- the mmdet3d pipeline step ------------------------------------------------------------------------

@@ -279,7 +279,8 @@ def test_store_source_lidar_targets_from_the_stored_points(lidar_store):
 
 
 def test_store_lidar_targets_through_the_torch_dataset_and_refusals(lidar_store):
-    """OnlineTargetsDataset over a StoreSource reads the stored points; object-lidar and bad points refuse."""
+    """OnlineTargetsDataset over a StoreSource reads the stored points; bad points and object-lidar from points
+    without boxes refuse."""
     from depthlabels.model import OnlineTargetsDataset
     from depthlabels.store import open_targets
     from depthlabels.training import StoreSource
@@ -292,5 +293,7 @@ def test_store_lidar_targets_through_the_torch_dataset_and_refusals(lidar_store)
     with pytest.raises(dl.ConfigError, match="missing \\['camera'\\]"):
         online(source[0], 0, points={"uv": np.zeros((1, 2)), "depth": np.ones(1)})
     both = OnlineTargets(source.store.config, POLICY, targets=("objects", "object-lidar"))
-    with pytest.raises(dl.ConfigError, match="object-lidar target needs the LiDAR points in 3D"):
-        both(source[0], 0, points=source.points(0))
+    assert both(source[0], 0, points=source.points(0)).targets.object_lidar_depth is not None
+    boxless = {k: v for k, v in source.points(0).items() if k != "box"}  # as a store made before points_box
+    with pytest.raises(dl.ConfigError, match="rebuild the store"):
+        both(source[0], 0, points=boxless)

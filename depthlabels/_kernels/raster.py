@@ -1,4 +1,5 @@
-"""numba kernels of :mod:`depthlabels.raster`: cell ranges, the sort-and-paint step, LiDAR depth, points in boxes.
+"""numba kernels of :mod:`depthlabels.raster`: cell ranges, the sort-and-paint step, LiDAR depth, points in boxes,
+object-LiDAR depth (from 3D points, or from projected points that carry their box).
 
 Grid and pixel conventions are those of ``raster`` (docs/raster.md). Kernels are parallel over
 cameras (or points), each thread writing its own slice of a pre-allocated output.
@@ -20,7 +21,9 @@ __all__ = [
     "rasterize_parallel",
     "lidar_depth_kernel",
     "points_in_boxes_kernel",
+    "point_box_pairs_kernel",
     "object_lidar_kernel",
+    "projected_object_lidar_kernel",
 ]
 
 
@@ -287,3 +290,64 @@ def object_lidar_kernel(owner, box_index, boxes, points, cams, img_h, img_w, cel
                 for c in range(w_out):
                     if hit[r, c] != 0.0:
                         dst[r, c] = hit[r, c]
+
+
+@kernel()
+def point_box_pairs_kernel(points, boxes):
+    """Every (point, containing box) pair: a point once per box that contains it (ascending box), or once
+    with box -1 when none does; pairs in point order. The containment test is :func:`_inside`."""
+    frames = _box_frames(boxes)
+    n = points.shape[0]
+    total = 0
+    for p in range(n):
+        k = 0
+        for b in range(frames.shape[0]):
+            if _inside(frames[b], points[p, 0], points[p, 1], points[p, 2]):
+                k += 1
+        total += max(k, 1)
+    point = np.empty(total, np.int64)
+    box = np.empty(total, np.int64)
+    at = 0
+    for p in range(n):
+        first = at
+        for b in range(frames.shape[0]):
+            if _inside(frames[b], points[p, 0], points[p, 1], points[p, 2]):
+                point[at] = p
+                box[at] = b
+                at += 1
+        if at == first:
+            point[at] = p
+            box[at] = -1
+            at += 1
+    return point, box
+
+
+@kernel()
+def projected_object_lidar_kernel(owner, box_index, uv, depth, camera, box, img_h, img_w, cell_h, cell_w,
+                                  depth_min, depth_max, out):
+    """:func:`object_lidar_kernel` on already-projected points that carry the box containing them: a point
+    counts in a cell whose owner j has ``box_index[j] == box[p]``; one thread."""
+    h_out, w_out = out.shape[1], out.shape[2]
+    hit = np.zeros(out.shape, np.float32)
+    for p in range(depth.shape[0]):
+        if box[p] < 0:
+            continue
+        d = depth[p]
+        if not (d >= depth_min and d < depth_max):
+            continue
+        r, c = _cell_of(uv[p, 0], uv[p, 1], img_h, img_w, cell_h, cell_w, h_out, w_out)
+        if r < 0:
+            continue
+        m = camera[p]
+        j = owner[m, r, c]
+        if j < 0 or box_index[j] != box[p]:
+            continue
+        d32 = np.float32(d)
+        cur = hit[m, r, c]
+        if cur == 0.0 or d32 < cur:
+            hit[m, r, c] = d32
+    for m in range(out.shape[0]):
+        for r in range(h_out):
+            for c in range(w_out):
+                if hit[m, r, c] != 0.0:
+                    out[m, r, c] = hit[m, r, c]

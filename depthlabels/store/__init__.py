@@ -12,7 +12,7 @@ from ._spec import (BOX_COLUMNS, BOX3D_COLUMNS, DEFAULT_SHARD_SIZE, FORMAT_NAME,
                     TARGET_ARRAYS, StoreSpec, array_layouts, check_format, points_scales, round_rows,
                     spec_differences)
 from ._summary import StoreSummary, per_sample_bytes, store_bytes, summarize_store, verify_store
-from ._writer import SampleRecord, ShardWriter, box_fields, box_rows, quantize_points
+from ._writer import MAX_POINT_BOX, SampleRecord, ShardWriter, box_fields, box_rows, quantize_points
 
 __all__ = [
     "FORMAT_NAME",
@@ -20,6 +20,7 @@ __all__ = [
     "BOX_COLUMNS",
     "BOX3D_COLUMNS",
     "DEFAULT_SHARD_SIZE",
+    "MAX_POINT_BOX",
     "TARGET_ARRAYS",
     "StoreSpec",
     "StoreState",

@@ -535,7 +535,10 @@ class TargetStore:
         -------
         dict
             ``uv`` (P, 2) float32 source pixels, ``depth`` (P,) float32 metres, ``camera`` (P,)
-            int64 index into :attr:`cameras` (rows are camera-major), ``counts`` (C,) int64.
+            int64 index into :attr:`cameras` (rows are camera-major), ``counts`` (C,) int64 rows per
+            camera; with ``spec.points_box`` (stores made since the array exists) also ``box`` (P,)
+            int64: the row of :meth:`geometry`'s ``boxes`` whose 3D box contains the point, -1 for
+            none (a point inside several boxes has one row per box: equal ``uv`` and ``depth``).
             Precision: half a fixed-point step (docs/formats.md): ±1/(2·``points_uv_scale``) px,
             ±1/(2·``points_depth_scale``) m.
         """
@@ -547,12 +550,15 @@ class TargetStore:
         at = self._rows_at + 4
         counts = np.array(info[at + 1:], dtype=np.int64)
         rows = self._rows("points", i, info[at], int(counts.sum()))
-        return {
+        out = {
             "uv": rows[:, :2].astype(np.float32) / np.float32(self.spec.points_uv_scale),
             "depth": rows[:, 2].astype(np.float32) / np.float32(self.spec.points_depth_scale),
             "camera": np.repeat(np.arange(len(counts)), counts),
             "counts": counts,
         }
+        if self.spec.points_box:
+            out["box"] = self._rows("points_box", i, info[at], int(counts.sum())).astype(np.int64)
+        return out
 
     def verify(self, samples: Sequence[int] | None = None) -> dict[int, list[str]]:
         """Read every array of every done sample (or of ``samples``); ``{index: [problems]}`` of the damaged ones."""

@@ -147,6 +147,9 @@ class StoreSpec:
     points_uv_scale, points_depth_scale : int
         Fixed-point scales of the projected LiDAR points (``lidar`` targets): u, v in
         1/``points_uv_scale`` source pixels, depth in 1/``points_depth_scale`` metres, as uint16.
+    points_box : bool
+        The projected points carry the 3D GT box that contains each (the ``points_box`` array:
+        what the ``object-lidar`` target needs); stores made before it have points without it.
     dataset : dict
         ``{"version", "split", "dataroot"}`` (``dataroot`` is informative, not compared).
     image : dict
@@ -165,6 +168,7 @@ class StoreSpec:
     maps: bool = True
     points_uv_scale: int = 32
     points_depth_scale: int = 1024
+    points_box: bool = False
     dataset: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     image: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -191,6 +195,11 @@ class StoreSpec:
         if self.config.depth_max > _FLOAT16_MAX:
             raise ConfigError(f"DepthConfig.depth_max: a store keeps depth as float16 (max {_FLOAT16_MAX}), "
                               f"got {self.config.depth_max}")
+        if not isinstance(self.points_box, bool):
+            raise ConfigError(f"StoreSpec.points_box: expected true or false, got {self.points_box!r}")
+        if self.points_box and not self.has_points:
+            raise ConfigError("StoreSpec.points_box: box memberships of projected points need the points "
+                              "(the lidar or object-lidar targets)")
         if len(self.box_names) > 2**31 - 1:
             raise ConfigError("StoreSpec.box_names: too many names for the int32 label column")
 
@@ -235,6 +244,7 @@ class StoreSpec:
             "maps": bool(self.maps),
             "points_uv_scale": int(self.points_uv_scale),
             "points_depth_scale": int(self.points_depth_scale),
+            **({"points_box": True} if self.points_box else {}),  # absent before the array existed
             "dataset": {"version": self.dataset.get("version"), "split": _jsonable(self.dataset.get("split"))},
         }
 
@@ -263,6 +273,7 @@ class StoreSpec:
             "box_rows_per_shard": int(self.box_rows_per_shard),
             "points_uv_scale": int(self.points_uv_scale),
             "points_depth_scale": int(self.points_depth_scale),
+            "points_box": bool(self.points_box),
             "box_columns": list(BOX_COLUMNS),
             "box3d_columns": list(BOX3D_COLUMNS),
             "info_columns": list(self.info_columns),
@@ -290,6 +301,7 @@ class StoreSpec:
                 maps=attrs["maps"],
                 points_uv_scale=attrs["points_uv_scale"],
                 points_depth_scale=attrs["points_depth_scale"],
+                points_box=attrs.get("points_box", False),  # (absent: a store made before the array)
                 dataset=attrs.get("dataset", {}),
                 image=attrs.get("image", {}),
             )
@@ -398,6 +410,9 @@ def array_layouts(spec: StoreSpec) -> dict[str, ArrayLayout]:
         rows = spec.shard_size * POINTS_PER_SAMPLE
         out["points"] = ArrayLayout("points", np.dtype("uint16"), (3,), per="row", rows_per_shard=rows,
                                     inner_rows=_inner_rows(rows, 1 << 15), compressor=ZSTD)
+        if spec.points_box:  # row for row with points: the same capacity, inner chunks and offsets
+            out["points_box"] = ArrayLayout("points_box", np.dtype("int16"), (), per="row", rows_per_shard=rows,
+                                            inner_rows=_inner_rows(rows, 1 << 15), fill_value=-1, compressor=ZSTD)
     return out
 
 

@@ -48,6 +48,9 @@ class SampleRecord:
         :func:`box_rows`.
     points : ndarray (P, 3) uint16 or None
         :func:`quantize_points`, camera-major; ``point_counts`` (C,) int the rows of each camera.
+    point_boxes : ndarray (P,) int or None
+        Row by row with ``points`` (stores with ``points_box``): the row of ``boxes3d`` whose box
+        contains the point in 3D, -1 for none (a point in several boxes has one row per box).
     """
 
     maps: Mapping[str, np.ndarray]
@@ -61,6 +64,7 @@ class SampleRecord:
     boxes2d: np.ndarray
     points: np.ndarray | None = None
     point_counts: np.ndarray | None = None
+    point_boxes: np.ndarray | None = None
 
 
 def box_rows(boxes2d: np.ndarray, valid: np.ndarray, box_depth: np.ndarray, labels: np.ndarray) -> np.ndarray:
@@ -123,6 +127,22 @@ def _as_float16(values: np.ndarray) -> np.ndarray:
     out = np.empty(flat.size, dtype=np.uint16)
     float16_bits_kernel(flat.view(np.uint32), out)
     return out.view(np.float16).reshape(values.shape)
+
+
+#: Most boxes a sample may have in a store with ``points_box`` (its box rows are int16).
+MAX_POINT_BOX = int(np.iinfo(np.int16).max)
+
+
+def _check_point_boxes(root: Path, index: int, point_boxes: np.ndarray | None, rows: int, boxes: int) -> None:
+    if point_boxes is None:
+        raise StoreError(f"{root}: sample {index}: the store keeps the box of each projected point; none given")
+    if np.shape(point_boxes) != (rows,):
+        raise StoreError(f"{root}: sample {index}: {np.shape(point_boxes)} point box rows for {rows} projected points")
+    if boxes > MAX_POINT_BOX + 1:
+        raise StoreError(f"{root}: sample {index}: {boxes} boxes, more than the int16 'points_box' rows can "
+                         f"name ({MAX_POINT_BOX + 1})")
+    if rows and (int(np.min(point_boxes)) < -1 or int(np.max(point_boxes)) >= boxes):
+        raise StoreError(f"{root}: sample {index}: point box rows must be -1 or a box row 0..{boxes - 1}")
 
 
 class ShardWriter:
@@ -233,7 +253,12 @@ class ShardWriter:
             if int(counts.sum()) != len(record.points) or len(record.points) > POINTS_PER_SAMPLE:
                 raise StoreError(f"{self.root}: sample {index}: {len(record.points)} projected points, counts "
                                  f"{counts.tolist()} (at most {POINTS_PER_SAMPLE})")
-            info += [self._append_rows("points", index, record.points), *counts.tolist()]
+            start = self._append_rows("points", index, record.points)
+            if spec.points_box:
+                _check_point_boxes(self.root, index, record.point_boxes, len(record.points), len(boxes))
+                same = self._append_rows("points_box", index, record.point_boxes)
+                assert same == start, (same, start)  # one capacity and one row count: the tables stay aligned
+            info += [start, *counts.tolist()]
         self._sample("sample_info", index, np.asarray(info, dtype=np.int64))
         self._sample("cameras", index, np.stack([record.lidar2img, record.lidar2cam], axis=1))
         self._sample("lidar_pose", index, record.lidar_pose)

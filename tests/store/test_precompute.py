@@ -174,7 +174,7 @@ def test_bad_arguments(synth_root, tmp_path):
 def test_store_arrays_helper_sees_every_array(serial_store):
     names = sorted(store_arrays(serial_store))
     assert names == ["bins", "boxes2d", "boxes3d", "cameras", "depth", "done", "lidar_depth", "lidar_pose",
-                     "object_lidar_depth", "points", "sample_info", "sample_token"]
+                     "object_lidar_depth", "points", "points_box", "sample_info", "sample_token"]
     attrs = json.loads((Path(serial_store) / "zarr.json").read_text())["attributes"]
     assert attrs["targets"] == list(ALL_TARGETS)
 
