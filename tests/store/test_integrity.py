@@ -42,7 +42,7 @@ def flip_bit(file: Path, at: int) -> None:
 @pytest.mark.parametrize(("array", "read"), [("depth", "maps"), ("bins", "maps"), ("boxes3d", "geometry"),
                                              ("boxes2d", "boxes"), ("cameras", "geometry"), ("sample_info", "boxes"),
                                              ("lidar_pose", "geometry"),
-                                             ("points", "lidar_points")])
+                                             ("points", "lidar_points"), ("points_box", "lidar_points")])
 def test_damaged_shard_raises_naming_store_sample_and_array(full, damage, array, read):
     path, _, tokens, _ = full
     file = shard_file(path, array, 1)  # samples 2 and 3

@@ -110,6 +110,7 @@ def test_zarr_reads_what_we_write(filled):
         counts = [at[f"points_count_{c}"] for c in range(len(CAMERAS))]
         assert counts == rec.point_counts.tolist()
         assert np.array_equal(group["points"][sp:sp + sum(counts)], rec.points)
+        assert np.array_equal(group["points_box"][sp:sp + sum(counts)], rec.point_boxes)  # aligned with points
         assert np.array_equal(group["cameras"][i], np.stack([rec.lidar2img, rec.lidar2cam], axis=1))
 
 
@@ -125,7 +126,7 @@ def test_one_file_per_shard_and_array(filled):
     attrs = json.loads((path / "zarr.json").read_text())["attributes"]
     assert attrs["format_version"] == FORMAT_VERSION == 2 and attrs["shard_size"] == 2 and attrs["num_samples"] == N
     assert attrs["config"] == spec.config.to_dict() and attrs["box_columns"] == list(BOX_COLUMNS)
-    for array in ("depth", "bins", "lidar_depth", "boxes3d", "boxes2d", "points", "cameras", "lidar_pose",
+    for array in ("depth", "bins", "lidar_depth", "boxes3d", "boxes2d", "points", "points_box", "cameras", "lidar_pose",
                   "sample_info", "done"):
         files = sorted(p.relative_to(path / array / "c").parts[0] for p in (path / array / "c").rglob("*") if p.is_file())
         assert files == ["0", "2"], array  # one file per written shard, none for the unwritten one
