@@ -13,6 +13,7 @@ subpackage, never the reverse):
 ``targets``     the fused per-sample kernel (boxes → raster → bins)
 ``matching``    the evaluation's greedy matching, pair errors and quaternion headings (devkit rounding)
 ``rays``        the evaluation's depth-ray false positives
+``halffloat``   float32 -> float16 bits for the store's writer (numpy's cast is a scalar loop)
 
 Importing this package imports no numba; import a kernel module to compile.
 """

@@ -1,7 +1,9 @@
-"""numba kernel of the store's writer: float32 -> float16 bits (numpy cannot cast to float16 in numba).
+"""numba kernel of the store's writer: float32 -> float16 bits (numba has no float16 type).
 
 numpy's own cast to float16 is a scalar loop here (~3 ns a value: 100 µs for one 6x57x100 depth
-map, as much as the map's compression); this kernel gives the same bits ~10x faster.
+map, as much as the map's compression); this kernel gives the same bits several times faster:
+a branch-free pass for zeros and values in the half-precision normal range (what depth maps
+hold), and the exact scalar conversion of every value when any other value is present.
 """
 
 from __future__ import annotations
@@ -13,26 +15,31 @@ from .jit import kernel
 __all__ = ["float16_bits_kernel"]
 
 
-@kernel()
-def float16_bits_kernel(bits32, out):
-    """``out[i]`` = the IEEE half-precision bits of the float32 whose bits are ``bits32[i]``.
+@kernel(inline="always")
+def _normal_or_zero(bits32, out):
+    """Half bits of zeros and of values in the normal range [2**-14, 65536) (round to nearest, ties to
+    even; values that round past 65504 become infinity); True when another value is present."""
+    odd = False
+    for i in range(bits32.size):
+        f = np.uint32(bits32[i])
+        mag = f & np.uint32(0x7FFFFFFF)
+        sign = (f >> np.uint32(16)) & np.uint32(0x8000)
+        f_sig = f & np.uint32(0x007FFFFF)
+        tie = (f_sig & np.uint32(0x00003FFF)) == np.uint32(0x00001000)  # ...0 1000...0: keep the even bit
+        rounded = f_sig + (np.uint32(0) if tie else np.uint32(0x00001000))
+        h_exp = ((mag & np.uint32(0x7F800000)) - np.uint32(0x38000000)) >> np.uint32(13)
+        normal = (mag >= np.uint32(0x38800000)) & (mag < np.uint32(0x47800000))
+        value = sign + h_exp + (rounded >> np.uint32(13))  # a carry out of the significand bumps the exponent
+        out[i] = np.uint16(value if normal else sign)
+        odd |= (not normal) & (mag != np.uint32(0))
+    return odd
 
-    Round to nearest, ties to even; overflow gives a signed infinity, underflow a subnormal or a
-    signed zero; a NaN stays a NaN (its top payload bits kept), as numpy's
-    ``npy_floatbits_to_halfbits``.
 
-    Parameters
-    ----------
-    bits32 : ndarray (P,) uint32
-        ``values.view(np.uint32)`` of float32 values.
-    out : ndarray (P,) uint16
-        Written: ``out.view(np.float16)`` equals ``values.astype(np.float16)``.
-    """
+@kernel(inline="always")
+def _exact(bits32, out):
+    """numpy's ``npy_floatbits_to_halfbits`` for every value (subnormals, overflow, infinities, NaN)."""
     for i in range(bits32.size):
         f = np.int64(bits32[i])
-        if f == 0:  # most cells of a depth map (background)
-            out[i] = 0
-            continue
         sign = (f & 0x80000000) >> 16
         f_exp = f & 0x7F800000
         if f_exp >= 0x47800000:  # overflow, infinity or NaN
@@ -59,3 +66,22 @@ def float16_bits_kernel(bits32, out):
             if (f_sig & 0x00003FFF) != 0x00001000:
                 f_sig += 0x00001000
             out[i] = sign + h_exp + (f_sig >> 13)
+
+
+@kernel()
+def float16_bits_kernel(bits32, out):
+    """``out[i]`` = the IEEE half-precision bits of the float32 whose bits are ``bits32[i]``.
+
+    Round to nearest, ties to even; overflow gives a signed infinity, underflow a subnormal or a
+    signed zero; a NaN stays a NaN (its top payload bits kept), as numpy's
+    ``npy_floatbits_to_halfbits``.
+
+    Parameters
+    ----------
+    bits32 : ndarray (P,) uint32
+        ``values.view(np.uint32)`` of float32 values.
+    out : ndarray (P,) uint16
+        Written: ``out.view(np.float16)`` equals ``values.astype(np.float16)``.
+    """
+    if _normal_or_zero(bits32, out):
+        _exact(bits32, out)
