@@ -192,8 +192,9 @@ def projected_point_rows(points: np.ndarray, lidar2img: np.ndarray, image_sizes:
     out_uv, out_depth, out_box, counts = [], [], [], []
     for rows, uv, depth in zip(kept, uvs, depths):
         at = np.searchsorted(seen, rows)
-        k = ends[at] - starts[at]
+        k = ends[at] - starts[at]  # pairs (rows out) of each kept point
         repeat = np.repeat(np.arange(len(rows)), k)
+        # output row r of point j (whose rows start at o_j) is pair starts[j] + (r - o_j)
         first = np.repeat(starts[at] - np.concatenate([[0], np.cumsum(k)[:-1]]), k)
         out_uv.append(uv[repeat])
         out_depth.append(depth[repeat])
