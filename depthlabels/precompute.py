@@ -446,7 +446,7 @@ def precompute(
         (:meth:`CameraFrame.fit`), e.g. (512, 1408).
     targets : iterable of str or "a,b"
         Target kinds: ``objects`` (always), ``lidar``, ``object-lidar`` (these read the LiDAR files
-        and also store the points projected into each camera).
+        and also store the points projected into each camera, each with the 3D box containing it).
     maps : bool
         Store the dense maps (False: geometry, box rows and points only: ``--no-maps``).
     workers : int or "auto"
