@@ -5,7 +5,8 @@ format 2, extracted with ``git archive`` into a temporary directory and run in s
 with ``PYTHONPATH`` pointing at it. Measured, in this order:
 
 * compute only: opening the tables, then load + targets of a sample in this process, nothing
-  written (the anchor: over the dataset, the tables' opening + N samples at its rate);
+  written, over ``--anchor-samples`` samples spread over the dataset (the anchor: over the
+  dataset, the tables' opening + N samples at its rate);
 * precompute with 2 workers into a format-1 and a format-2 store (wall time), then format 2
   with 1 worker (throughput against the anchor);
 * files and bytes on disk of both stores (apparent bytes = bytes written; ``du`` = blocks);
@@ -148,14 +149,15 @@ def _disk(path: Path) -> tuple[int, int, int]:
 
 def _anchor(root: Path, config, count: int) -> tuple[float, float]:
     """Compute only, in this process (nothing written): (seconds to open the tables, samples/s of load +
-    targets over ``count`` samples)."""
+    targets over ``count`` samples spread evenly over the dataset, as precompute meets them all)."""
     from depthlabels.data import DETECTION_CLASSES, NuScenesTables, load_sample
     from depthlabels.precompute import sample_targets
 
     t0 = time.perf_counter()
     tables = NuScenesTables(root, VERSION)
     opening = time.perf_counter() - t0
-    tokens = tables.sample_tokens()[:count]
+    every = tables.sample_tokens()
+    tokens = every[:: max(1, len(every) // count)][:count]
     sample_targets(load_sample(tables, tokens[0], classes=DETECTION_CLASSES, min_points=None), config)
     t0 = time.perf_counter()
     for token in tokens:
