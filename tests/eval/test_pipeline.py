@@ -62,7 +62,7 @@ def test_warnings_of_both_processes_arrive(synth_root, tmp_path):
 @pytest.mark.parametrize("forked", [True, False])
 def test_warnings_come_in_the_sequential_order(tmp_path, monkeypatch, forked):
     # the ground truth's (read in the child) before the results' (decoded here), as a sequential run
-    from depthlabels.data.synth import synthetic_results, synthetic_tables, write_results, write_tables
+    from depthlabels.data.synth import synthetic_results, synthetic_tables, write_results_document, write_tables
 
     if not forked:
         monkeypatch.setattr(pipeline, "_can_fork", lambda: False)
@@ -73,7 +73,7 @@ def test_warnings_come_in_the_sequential_order(tmp_path, monkeypatch, forked):
     doc = synthetic_results(ds, seed=1)
     first = next(boxes for boxes in doc["results"].values() if boxes)[0]
     first["detection_score"] = 2.0
-    results = write_results(tmp_path / "r.json", doc)
+    results = write_results_document(tmp_path / "r.json", doc)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         pipeline.run_evaluation(results, tmp_path / "o", dataroot=tmp_path / "d", version="v1.0-mini",
