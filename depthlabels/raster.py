@@ -278,16 +278,23 @@ def projected_lidar_depth_map(
     lo, hi = _parse_depth_range(depth_min, depth_max)
     if isinstance(n_cameras, bool) or not isinstance(n_cameras, _INTS) or n_cameras < 0:
         raise ConfigError(f"n_cameras: expected a count >= 0, got {n_cameras!r}")
-    pix = _array(uv, "uv", np.float64, (None, 2))
-    n = pix.shape[0]
-    d = _array(depth, "depth", np.float64, (n,))
-    cam = _array(camera, "camera", np.int64, (n,))
-    if n and (cam.min() < 0 or cam.max() >= n_cameras):
-        raise ConfigError(f"camera: expected indices 0..{int(n_cameras) - 1}, got range [{cam.min()}, {cam.max()}]")
+    pix, d, cam = _parse_projected(uv, depth, camera, int(n_cameras), "depth")
     out = np.zeros((int(n_cameras), h_out, w_out), np.float32)
-    if n:
+    if d.size:
         kernels.projected_lidar_depth_kernel(pix, d, cam, float(img_h), float(img_w), cell_h, cell_w, lo, hi, out)
     return out
+
+
+def _parse_projected(uv, depth, camera, n_cameras: int, depth_name: str) -> tuple[np.ndarray, ...]:
+    """Projected points as (uv (P, 2) float64 pixels, depth (P,) float64 m, camera (P,) int64 in
+    ``0..n_cameras-1``); ConfigError naming the argument otherwise."""
+    pix = _array(uv, "uv", np.float64, (None, 2))
+    n = pix.shape[0]
+    d = _array(depth, depth_name, np.float64, (n,))
+    cam = _array(camera, "camera", np.int64, (n,))
+    if n and (cam.min() < 0 or cam.max() >= n_cameras):
+        raise ConfigError(f"camera: expected indices 0..{n_cameras - 1}, got range [{cam.min()}, {cam.max()}]")
+    return pix, d, cam
 
 
 def points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -492,13 +499,9 @@ def projected_object_lidar_depth(
     dep = _array(depth, "depth", np.float32, (None, h_out, w_out))
     m = dep.shape[0]
     own = _array(owner, "owner", np.int32, (m, h_out, w_out))
-    pix = _array(uv, "uv", np.float64, (None, 2))
-    n = pix.shape[0]
-    d = _array(point_depth, "point_depth", np.float64, (n,))
-    cam = _array(camera, "camera", np.int64, (n,))
+    pix, d, cam = _parse_projected(uv, point_depth, camera, m, "point_depth")
+    n = d.shape[0]
     boxes_of = _array(box, "box", np.int64, (n,))
-    if n and (cam.min() < 0 or cam.max() >= m):
-        raise ConfigError(f"camera: expected indices 0..{m - 1}, got range [{cam.min()}, {cam.max()}]")
     if n and boxes_of.min() < -1:
         raise ConfigError(f"box: expected -1 (no box) or a box row, got {int(boxes_of.min())}")
     top = int(own.max()) if own.size else -1

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["gc_paused", "stack_rows", "read_input"]
+__all__ = ["gc_paused", "stack_rows", "read_input", "PageRelease"]
 
 
 @contextlib.contextmanager
@@ -63,3 +63,38 @@ def read_input(path: str | Path, *, limit: int, error: type[Exception], what: st
             return f.read(info.st_size)  # (a regular file within the limit: read(limit) would reserve the limit)
     except OSError as exc:
         raise error(f"{source}: cannot read the {what} ({exc.strerror or exc})") from None
+
+
+class PageRelease:
+    """Drop the pages of a memory-mapped input that are decoded already (a later read would fault
+    them in again), so that the file never sits in memory whole (~150 MB of results at val size).
+    A no-op for bytes or where ``madvise`` is missing.
+
+    Parameters
+    ----------
+    data : bytes or mmap.mmap
+        The input :func:`read_input` gave.
+    """
+
+    def __init__(self, data: bytes | mmap.mmap) -> None:
+        self.data = data if isinstance(data, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED") else None
+        self.base = np.frombuffer(data, dtype=np.uint8).ctypes.data if self.data is not None else 0
+        self.done = 0
+
+    def upto(self, offset: int) -> None:
+        """Release the whole pages before byte ``offset`` of the input."""
+        if self.data is None:
+            return
+        end = offset - offset % mmap.PAGESIZE
+        if end > self.done:
+            try:
+                self.data.madvise(mmap.MADV_DONTNEED, self.done, end - self.done)
+            except OSError:
+                self.data = None
+                return
+            self.done = end
+
+    def upto_end_of(self, view) -> None:
+        """Release the whole pages before the end of ``view``, a slice of the map (e.g. a ``msgspec.Raw``)."""
+        if self.data is not None and len(view):
+            self.upto(np.frombuffer(view, dtype=np.uint8).ctypes.data + len(view) - self.base)

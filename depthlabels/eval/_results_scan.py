@@ -12,13 +12,13 @@ one reads (tests/eval/test_results_scan.py compares them).
 from __future__ import annotations
 
 import functools
-import mmap
 
 import msgspec
 import numpy as np
 
 from .._kernels.json_results import FIELDS, FULL, OK, PAUSED, powers_of_ten, scan_results_kernel
 from ..data.categories import ATTRIBUTE_NAMES, DETECTION_CLASSES
+from ._bulk import PageRelease
 from .containers import EvalBoxes
 
 __all__ = ["scan_results"]
@@ -62,7 +62,7 @@ def _scan(buf: np.ndarray, data, samples: int, fixups: int):
     sample_count = np.empty(samples, dtype=np.int64)
     fix = np.empty((fixups, 5), dtype=np.int64)
     state = np.zeros(8, dtype=np.int64)
-    release = _PageRelease(data)
+    release = PageRelease(data)
     keys: list[bytes] = []  # copied while their pages are in memory
     status = PAUSED
     while status == PAUSED:
@@ -73,27 +73,6 @@ def _scan(buf: np.ndarray, data, samples: int, fixups: int):
     n_samples, n_boxes, n_fix = (int(v) for v in state[2:5])
     return (status, {k: v[:n_boxes] for k, v in out.items()}, keys, sample_count[:n_samples], fix[:n_fix],
             int(state[5]), int(state[6]))
-
-
-class _PageRelease:
-    """Drop the pages of a memory map before an offset (read already; a later read faults them in
-    again). A no-op for bytes or where ``madvise`` is missing."""
-
-    def __init__(self, data) -> None:
-        self.data = data if isinstance(data, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED") else None
-        self.done = 0
-
-    def upto(self, offset: int) -> None:
-        if self.data is None:
-            return
-        end = offset - offset % mmap.PAGESIZE
-        if end > self.done:
-            try:
-                self.data.madvise(mmap.MADV_DONTNEED, self.done, end - self.done)
-            except OSError:
-                self.data = None
-                return
-            self.done = end
 
 
 def scan_results(data, max_boxes: int) -> tuple[EvalBoxes, dict] | None:

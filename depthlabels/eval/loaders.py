@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import ResultsError
 from ..data.categories import ATTRIBUTE_NAMES, CLASS_ATTRIBUTES, DETECTION_CLASSES
-from ._bulk import gc_paused, read_input, stack_rows
+from ._bulk import PageRelease, gc_paused, read_input, stack_rows
 from .config import DetectionConfig
 from .containers import EvalBoxes
 from .oddities import Oddities
@@ -528,7 +528,7 @@ def _load_buffer(data: bytes | mmap.mmap, source: str, max_boxes: int, odd: Oddi
         return _load_plain(bytes(data), source, max_boxes, odd)
     columns = _Columns()
     tokens = list(top.results)
-    release = _PageRelease(data)
+    release = PageRelease(data)
     for start in range(0, len(tokens), _CHUNK):
         chunk = tokens[start:start + _CHUNK]
         raws = [top.results[t] for t in chunk]
@@ -539,33 +539,8 @@ def _load_buffer(data: bytes | mmap.mmap, source: str, max_boxes: int, odd: Oddi
                      for p, t, r in zip(parts, chunk, raws)]
         for token, cols in zip(chunk, parts):
             columns.add(token, cols)
-        release.upto(raws[-1])
+        release.upto_end_of(raws[-1])
     return columns.build(), dict(top.meta)
-
-
-class _PageRelease:
-    """Drop the pages of a memory-mapped file that are decoded already (their ``Raw`` slices are
-    not read again): the file then never sits in memory whole (~150 MB at val size). A no-op for
-    bytes or where ``madvise`` is missing."""
-
-    def __init__(self, data: bytes | mmap.mmap) -> None:
-        self.data = data if isinstance(data, mmap.mmap) and hasattr(mmap, "MADV_DONTNEED") else None
-        self.base = np.frombuffer(data, dtype=np.uint8).ctypes.data if self.data is not None else 0
-        self.done = 0
-
-    def upto(self, raw: msgspec.Raw) -> None:
-        """Release the whole pages before the end of ``raw`` (a slice of the map)."""
-        if self.data is None or not len(raw):
-            return
-        end = np.frombuffer(raw, dtype=np.uint8).ctypes.data + len(raw) - self.base
-        end -= end % mmap.PAGESIZE
-        if end > self.done:
-            try:
-                self.data.madvise(mmap.MADV_DONTNEED, self.done, end - self.done)
-            except OSError:
-                self.data = None
-                return
-            self.done = end
 
 
 def _loads(data: bytes, source: str) -> Any:

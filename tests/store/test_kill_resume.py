@@ -144,6 +144,19 @@ def _alive(processes: list[psutil.Process]) -> list[int]:
     return out
 
 
+def _assert_gone_within_2_s(workers, message):
+    """Two seconds after their parent died, none of ``workers`` runs (any left are killed, then failed)."""
+    time.sleep(2.0)
+    try:
+        assert _alive(workers) == [], message
+    finally:
+        for p in workers:
+            try:
+                p.kill()
+            except psutil.NoSuchProcess:
+                pass
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
 def test_workers_die_with_their_parent(kill_root, tmp_path, sig):
     proc = start(command(kill_root, tmp_path / "p.zarr", "--workers", "2"))
@@ -151,15 +164,7 @@ def test_workers_die_with_their_parent(kill_root, tmp_path, sig):
     time.sleep(0.5)  # let them get to work
     os.kill(proc.pid, sig)  # the parent only, not its group
     proc.wait(timeout=60)
-    time.sleep(2.0)
-    try:
-        assert _alive(workers) == [], "workers outlived their parent"
-    finally:
-        for p in workers:
-            try:
-                p.kill()
-            except psutil.NoSuchProcess:
-                pass
+    _assert_gone_within_2_s(workers, "workers outlived their parent")
 
 
 _DASK_DRIVER = """
@@ -182,15 +187,7 @@ def test_local_cluster_workers_die_with_their_parent(kill_root, tmp_path):
         time.sleep(0.01)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=60)
-    time.sleep(2.0)
-    try:
-        assert _alive(workers) == [], "Dask workers outlived the driver"
-    finally:
-        for p in workers:
-            try:
-                p.kill()
-            except psutil.NoSuchProcess:
-                pass
+    _assert_gone_within_2_s(workers, "Dask workers outlived the driver")
 
 
 def test_two_runs_started_together_exactly_one_proceeds(kill_root, reference, tmp_path):
