@@ -13,7 +13,7 @@
 
 Randomness is explicit: every draw takes a random stream (anything with ``uniform(a, b)`` and
 ``choice(seq)``: ``random.Random``, numpy's ``Generator`` or ``RandomState``), and :func:`sample_rng`
-gives each (seed, epoch, sample) its own, so an augmentation is the same whichever worker process
+gives each (seed, epoch, sample) its own (a counter-based :class:`SampleStream`), so an augmentation is the same whichever worker process
 draws it.
 """
 
@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import random
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -30,22 +29,65 @@ import numpy as np
 from .errors import ConfigError
 from .frame import CameraFrame
 
-__all__ = ["ImageAugConfig", "IMAGE_AUG_PRESETS", "BEVAugConfig", "BEVTransform", "BEV_AUG_PRESETS", "sample_rng"]
+__all__ = ["ImageAugConfig", "IMAGE_AUG_PRESETS", "BEVAugConfig", "BEVTransform", "BEV_AUG_PRESETS", "SampleStream",
+           "sample_rng"]
 
 
-def sample_rng(seed: int, index: int, epoch: int = 0) -> random.Random:
-    """The random stream of one sample in one epoch: a ``random.Random`` keyed on (seed, epoch, index).
+_M64 = (1 << 64) - 1
+_GAMMA = 0x9E3779B97F4A7C15  # SplitMix64's increment: 2⁶⁴ / φ, odd
 
-    Python's Mersenne Twister seeded with the 128-bit key ``seed·2⁶⁴ + epoch·2³² + index`` (every key
-    its own stream); ~10x cheaper to make and draw from than a numpy Generator, which matters at
-    thousands of samples a second. Its ``uniform(a, b)`` and ``choice`` are what the policies call,
-    so a numpy ``Generator`` or ``RandomState`` works as well.
+
+def _mix64(z: int) -> int:
+    """SplitMix64's output function: a bijection of 64-bit integers that spreads every input bit."""
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
+    return z ^ (z >> 31)
+
+
+class SampleStream:
+    """One sample's random stream: SplitMix64 (Steele, Lea & Flood 2014) from a 64-bit key.
+
+    Draw k is ``mix64(key + k·γ)``, its top 53 bits as a float in [0, 1). Starting a stream costs
+    nothing (a training loop starts one per sample: Python's Mersenne Twister spends ~10 µs filling
+    its 624-word state), and each draw is a few integer operations. ``uniform`` and ``choice`` are
+    what the policies call, with ``random.Random``'s formulas.
+    """
+
+    __slots__ = ("_state",)
+
+    def __init__(self, key: int) -> None:
+        self._state = int(key) & _M64
+
+    def random(self) -> float:
+        """The next draw, uniform in [0, 1)."""
+        self._state = (self._state + _GAMMA) & _M64
+        return (_mix64(self._state) >> 11) * (1.0 / (1 << 53))
+
+    def uniform(self, a: float, b: float) -> float:
+        """Uniform in [a, b] (``a + (b - a) · random()``, as ``random.Random.uniform``)."""
+        return a + (b - a) * self.random()
+
+    def choice(self, seq: Sequence[Any]) -> Any:
+        """One element of a non-empty sequence, each equally likely."""
+        if not len(seq):
+            raise IndexError("SampleStream.choice: cannot choose from an empty sequence")
+        return seq[min(int(self.random() * len(seq)), len(seq) - 1)]
+
+
+def sample_rng(seed: int, index: int, epoch: int = 0) -> SampleStream:
+    """The random stream of one sample in one epoch, keyed on (seed, epoch, index).
+
+    A :class:`SampleStream` whose key is ``mix64(mix64(seed) + (epoch·2³² + index))``: for one seed,
+    every (epoch, index) has its own key (``mix64`` is a bijection). The same in every process and
+    whatever else was drawn before, so an augmentation does not depend on which DataLoader worker
+    makes it. Policies take any stream with ``uniform(a, b)`` and ``choice(seq)``, so a numpy
+    ``Generator`` or ``RandomState`` works in its place.
     """
     seed, index, epoch = int(seed), int(index), int(epoch)
     if not (0 <= seed < 2**64 and 0 <= epoch < 2**32 and 0 <= index < 2**32):
         raise ConfigError(f"sample_rng: expected 0 <= seed < 2**64 and 0 <= epoch, index < 2**32, "
                           f"got seed={seed}, epoch={epoch}, index={index}")
-    return random.Random((seed << 64) | (epoch << 32) | index)
+    return SampleStream(_mix64((_mix64(seed) + ((epoch << 32) | index)) & _M64))
 
 
 def _range(name: str, value: Sequence[float], where: str) -> tuple[float, float]:

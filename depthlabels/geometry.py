@@ -425,15 +425,26 @@ def image_aug_matrix(
     rotate_center : (float, float) or None
         Rotation centre (u, v) in the final image (required when ``rotate_deg`` != 0).
     """
-    sx, sy = (resize, resize) if np.isscalar(resize) else resize
-    steps = [aug_resize(sx, sy), aug_crop(*crop)]
-    if flip_width is not None:
-        steps.append(aug_hflip(flip_width))
-    if rotate_deg:
-        if rotate_center is None:
-            raise ConfigError("image_aug_matrix: rotate_center is required when rotate_deg is set")
-        steps.append(aug_rotate(rotate_deg, rotate_center))
-    return compose_aug(*steps)
+    sx, sy = (float(resize), float(resize)) if np.isscalar(resize) else (float(resize[0]), float(resize[1]))
+    x0, y0 = float(crop[0]), float(crop[1])
+    # compose_aug(aug_resize, aug_crop, aug_hflip, aug_rotate) in closed form: this runs for every
+    # sample of a training epoch, where eight small numpy products cost more than the targets
+    if flip_width is None:
+        a_u, t_u = sx, -x0  # u after resize + crop: a_u·u + t_u
+    else:
+        a_u, t_u = -sx, float(flip_width) + x0  # then u ↦ width - u
+    t_v = -y0
+    if not rotate_deg:
+        return np.array([[a_u, 0.0, t_u], [0.0, sy, t_v], [0.0, 0.0, 1.0]])
+    if rotate_center is None:
+        raise ConfigError("image_aug_matrix: rotate_center is required when rotate_deg is set")
+    theta = math.radians(rotate_deg)
+    c, s = math.cos(theta), math.sin(theta)
+    cu, cv = float(rotate_center[0]), float(rotate_center[1])
+    du, dv = t_u - cu, t_v - cv  # the translation, relative to the centre
+    return np.array([[c * a_u, s * sy, c * du + s * dv + cu],
+                     [-s * a_u, c * sy, -s * du + c * dv + cv],
+                     [0.0, 0.0, 1.0]])
 
 
 def apply_image_aug(lidar2img: np.ndarray, aug: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ so the targets' grid and the images agree.
 from __future__ import annotations
 
 from pathlib import Path
+from collections.abc import Sequence as SequenceABC
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -20,6 +21,7 @@ import torch
 from ..errors import ConfigError, DatasetError, StoreError
 from ..frame import CameraFrame, store_camera_frame
 from ._checks import pair
+from ._transport import TargetsBatch
 
 __all__ = ["DepthTargetsDataset", "OnlineTargetsDataset", "collate_targets", "read_image"]
 
@@ -213,24 +215,24 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         return len(self.source)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        item = {k: v[0] for k, v in self._arrays([index])[0].items()}  # a batch of one
+        arrays = self._arrays([index])  # a batch of one
+        item = {k: (v[0].astype(np.int64) if k in _WIDENED else v[0]) for k, v in arrays.items()}
         if self.transform is not None:
             item = self.transform(item)
         return {k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
                 for k, v in item.items()}
 
-    def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Any]]:
-        """The items of a batch, made together (torch's batched fetch): a list of item dicts that
+    def __getitems__(self, indices: Sequence[int]) -> Sequence[dict[str, Any]]:
+        """The items of a batch, made together (torch's batched fetch): a sequence of item dicts that
         also holds the stacked batch, which :func:`collate_targets` returns as it is."""
         if self.transform is not None:  # a transform of each item dict: items one by one
             return [self[i] for i in indices]
-        arrays, narrow = self._arrays(indices)
-        batch = {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v) for k, v in arrays.items()}
-        return _CollatedItems(batch, narrow)
+        return _CollatedItems(self._arrays(indices))
 
-    def _arrays(self, indices: Sequence[int]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        """The items of ``indices`` as stacked numpy arrays (a leading B axis) and a list of tokens; and
-        the int64 arrays among them in the targets' own narrower dtype (what a worker sends)."""
+    def _arrays(self, indices: Sequence[int]) -> dict[str, Any]:
+        """The items of ``indices`` as stacked numpy arrays (a leading B axis) and a list of tokens;
+        ``bins`` in the targets' own integer dtype (the items' int64 comes later: a DataLoader worker
+        sends the narrow one)."""
         indices = [int(i) for i in indices]
         samples = [self.source[i] for i in indices]
         points = [self.source.points(i) for i in indices] if self.targets.needs_points else None
@@ -238,7 +240,7 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         out: dict[str, Any] = {
             "token": list(got.tokens),
             "lidar2img": got.lidar2img.astype(np.float32),
-            "bins": got.bins.astype(np.int64),
+            "bins": got.bins,
             "fg": got.fg,
             "depth": got.depth,
             "bev": np.stack([aug.bev.matrix for aug in got.augmentations]).astype(np.float32),
@@ -249,7 +251,7 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
             out["object_lidar_depth"] = got.object_lidar_depth
         if self.images:
             out["images"] = np.stack([self._images(s, aug) for s, aug in zip(samples, got.augmentations)])
-        return out, {"bins": got.bins}
+        return out
 
     def _images(self, sample: Any, augmentation: Any) -> np.ndarray:
         """(N, 3, H, W) float32: the sample's camera images warped by their frames, normalised."""
@@ -264,91 +266,46 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         return (stacked - self.mean) / self.std
 
 
-class _CollatedItems(list):
+#: Item arrays made in a narrower integer dtype than the items' int64.
+_WIDENED = ("bins",)
+
+
+class _CollatedItems(SequenceABC):
     """The item dicts of one batch made together, holding the stacked batch too.
 
-    As a list it is what torch's ``__getitems__`` returns: each item is a dict of views into the
-    batch's tensors, so any collate function works; :func:`collate_targets`
-    takes :attr:`batch` as it is.
+    A sequence of item dicts, which is what torch's ``__getitems__`` returns, so any collate
+    function works: each item is a dict of views into the batch's tensors, made when first asked
+    for. :func:`collate_targets` takes the stacked batch as it is and never makes them.
     """
 
-    def __init__(self, batch: dict[str, Any], narrow: dict[str, np.ndarray] | None = None) -> None:
-        self.batch = batch
-        self.narrow = narrow or {}
-        tensors = {k: torch.unbind(v) for k, v in batch.items() if isinstance(v, torch.Tensor)}
-        super().__init__({k: (tensors[k][b] if k in tensors else v[b]) for k, v in batch.items()}
-                         for b in range(len(batch["token"])))
+    def __init__(self, arrays: dict[str, Any]) -> None:
+        self.arrays = arrays  # numpy, a leading B axis; bins narrow
+        self._batch: dict[str, Any] | None = None
+        self._items: list[dict[str, Any]] | None = None
 
+    @property
+    def batch(self) -> dict[str, Any]:
+        """The stacked batch: tensors (int64 bins) and lists."""
+        if self._batch is None:
+            self._batch = {k: (torch.from_numpy(v.astype(np.int64) if k in _WIDENED else v)
+                               if isinstance(v, np.ndarray) else v) for k, v in self.arrays.items()}
+        return self._batch
 
-#: Batches up to this size (bytes of their tensors) go from a DataLoader worker as bytes through its
-#: pipe; larger ones (images) through shared memory, torch's way.
-_PIPE_BYTES = 4 << 20
+    @property
+    def narrow(self) -> dict[str, np.ndarray]:
+        """The int64 arrays of :attr:`batch` in their narrower dtype (what a worker sends)."""
+        return {k: self.arrays[k] for k in _WIDENED if k in self.arrays}
 
+    def __len__(self) -> int:
+        return len(self.arrays["token"])
 
-class _TargetsBatch(dict):
-    """The dict :func:`collate_targets` makes, which a DataLoader worker sends cheaply when small.
-
-    torch moves each tensor of a worker's batch through its own shared-memory file and passes
-    its descriptor to the main process (~0.1 ms a tensor on each side): for the few small arrays
-    of a targets-only batch (~0.6 MB at batch 8, stride 16) that costs more than making the
-    targets. Pickled (which is how a batch leaves a worker), a small batch becomes numpy arrays
-    copied through the pipe — an int64 array in the narrowest integer type that holds its values
-    (``bins``: uint8, an eighth of the bytes) — and tensors of the same dtypes again on arrival.
-    """
-
-    def __reduce__(self):
-        wire = getattr(self, "wire", None)
-        if wire is None:
-            wire = self.wire = self._wire()
-        return (_TargetsBatch, (dict(self),)) if wire is False else (_batch_from_wire, (wire,))
-
-    def __init__(self, *args: Any, narrow: Mapping[str, np.ndarray] | None = None, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.narrow = dict(narrow or {})  # int64 tensors' values in a narrower dtype, when known
-
-    def _wire(self) -> dict[str, Any] | bool:
-        """What a worker sends: numpy arrays (int64 ones narrowed), or False for torch's shared memory."""
-        tensors = [v for v in self.values() if isinstance(v, torch.Tensor)]
-        if sum(v.nbytes for v in tensors) > _PIPE_BYTES or any(v.device.type != "cpu" or v.requires_grad
-                                                               for v in tensors):
-            return False
-        return {k: (_Narrowed(self.narrow[k]) if k in self.narrow else _to_wire(v)) if isinstance(v, torch.Tensor)
-                else v for k, v in self.items()}
-
-    def prepare(self) -> _TargetsBatch:
-        """In a DataLoader worker: make the wire form now, in the worker's thread, rather than in the
-        queue's feeder thread (which pickles while holding the GIL the worker needs)."""
-        if torch.utils.data.get_worker_info() is not None:
-            self.wire = self._wire()
-        return self
-
-
-def _to_wire(tensor: torch.Tensor) -> np.ndarray | _Narrowed:
-    """A tensor's numpy array; an int64 one narrowed to uint8 / int16 when its values fit."""
-    array = tensor.numpy()
-    if array.dtype == np.int64 and array.size:
-        lo, hi = int(array.min()), int(array.max())
-        for narrow in (np.uint8, np.int16):
-            info = np.iinfo(narrow)
-            if info.min <= lo and hi <= info.max:
-                return _Narrowed(array.astype(narrow))
-    return array
-
-
-class _Narrowed:
-    """An int64 array sent in a narrower integer type."""
-
-    def __init__(self, array: np.ndarray) -> None:
-        self.array = array
-
-
-def _batch_from_wire(arrays: dict[str, Any]) -> _TargetsBatch:
-    out = _TargetsBatch()
-    for key, value in arrays.items():
-        if isinstance(value, _Narrowed):
-            value = value.array.astype(np.int64)
-        out[key] = torch.from_numpy(value) if isinstance(value, np.ndarray) else value
-    return out
+    def __getitem__(self, index):
+        if self._items is None:
+            batch = self.batch
+            tensors = {k: torch.unbind(v) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+            self._items = [{k: (tensors[k][b] if k in tensors else v[b]) for k, v in batch.items()}
+                           for b in range(len(self))]
+        return self._items[index]
 
 
 def collate_targets(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -356,14 +313,15 @@ def collate_targets(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     leading B axis; other values become lists).
 
     A batch :class:`OnlineTargetsDataset` made together comes back as it was made (the same
-    tensors). The result is a dict that a DataLoader worker sends to the main process through its
-    pipe when it is small (no images), which is much cheaper than torch's shared memory for it.
+    tensors). The result is a dict that a DataLoader worker sends to the main process through a
+    shared-memory slot of its own when it is small (no images), which is much cheaper than torch's
+    shared memory or the worker's pipe for it (``depthlabels/model/_transport.py``).
     """
     if isinstance(items, _CollatedItems):
-        return _TargetsBatch(items.batch, narrow=items.narrow).prepare()
+        return TargetsBatch(items.batch, narrow=items.narrow).prepare()
     if not items:
         raise ConfigError("collate_targets: no items to collate")
-    out = _TargetsBatch()
+    out = TargetsBatch()
     for key in items[0]:
         values = [item[key] for item in items]
         out[key] = torch.stack(values) if isinstance(values[0], torch.Tensor) else list(values)

@@ -119,7 +119,7 @@ def test_a_batch_pickles_as_it_was():
     narrowed on the way whatever their range; a batch of large tensors goes torch's shared-memory way."""
     import pickle
 
-    from depthlabels.model.dataset import _PIPE_BYTES, _batch_from_wire
+    from depthlabels.model._transport import PIPE_BYTES as _PIPE_BYTES, batch_from_wire as _batch_from_wire
 
     for top in (16, 300, 70000):  # uint8, int16, no narrower type
         bins = torch.arange(2 * 6 * 4 * 5, dtype=torch.int64).reshape(2, 6, 4, 5) % (top + 1)
@@ -134,6 +134,36 @@ def test_a_batch_pickles_as_it_was():
     big = collate_targets([{"token": "a", "images": torch.zeros(_PIPE_BYTES // 4 + 1)}])
     assert big.__reduce__()[0] is not _batch_from_wire
     assert torch.equal(pickle.loads(pickle.dumps(big))["images"], big["images"])
+
+
+def test_worker_batches_stay_intact_while_held_and_their_slots_come_back(source):
+    """A worker's batch arrives as views of a shared-memory slot of its pool. A batch the main process
+    holds keeps its slot: the worker writes later batches elsewhere (or through its pipe when every
+    slot is held), so a held batch never changes; a batch let go frees its slot for the next ones."""
+    import gc
+
+    from depthlabels.model import _transport
+
+    online = OnlineTargets(CONFIG, POLICY, BEVAugConfig.preset("bevdet"), seed=4)
+    data = OnlineTargetsDataset(source, online, images=False)
+    order = [i % len(source) for i in range(7 * 2 * (_transport._SLOTS + 3))]  # more batches than slots
+    expect = [collate_targets([data[i] for i in order[k:k + 7]]) for k in range(0, len(order), 7)]
+    loader = torch.utils.data.DataLoader(data, batch_size=7, sampler=order, num_workers=2,
+                                         collate_fn=collate_targets)
+    held = []
+    for k, batch in enumerate(loader):
+        if k == 0 or k >= len(expect) - 2 * (_transport._SLOTS + 1):  # the first, and the last slots' worth
+            held.append((k, batch))
+        for j, kept in held:  # every held batch, after each new one arrived
+            for key in ("bins", "fg", "depth", "lidar2img", "bev"):
+                assert torch.equal(kept[key], expect[j][key]), (j, k, key)
+        del batch
+    assert _transport._RECEIVED, "no batch came through a slot"
+    pools = [memory for _, memory in _transport._RECEIVED.values()]
+    assert any(memory[:_transport._SLOTS].any() for memory in pools)  # held batches hold their slots
+    del held, kept
+    gc.collect()
+    assert not any(memory[:_transport._SLOTS].any() for memory in pools)  # all let go: every slot free
 
 
 _FRESH = """
