@@ -123,6 +123,26 @@ def test_sample_rng_is_reproducible_per_sample():
     assert a == b and a != c
 
 
+def test_sample_streams_are_uniform_and_independent():
+    """SplitMix64 streams: draws in [0, 1) with the moments of a uniform, no two streams of one seed
+    alike (neighbouring indices, epochs and seeds), and choice reaching every element equally."""
+    streams = [sample_rng(1, i, e) for e in range(3) for i in range(2000)]
+    draws = np.array([[rng.random() for _ in range(8)] for rng in streams])
+    assert draws.min() >= 0.0 and draws.max() < 1.0
+    assert abs(draws.mean() - 0.5) < 0.005 and abs(draws.var() - 1 / 12) < 0.003
+    firsts = draws[:, 0]
+    assert len(np.unique(firsts)) == len(firsts)  # every (epoch, index) its own stream
+    assert abs(np.corrcoef(firsts[:-1], firsts[1:])[0, 1]) < 0.03  # neighbouring indices unrelated
+    assert abs(np.corrcoef(draws[:, 0], draws[:, 1])[0, 1]) < 0.03  # successive draws unrelated
+    assert sample_rng(1, 5).random() != sample_rng(2, 5).random()
+    picks = np.bincount([sample_rng(0, i).choice([0, 1, 2]) for i in range(6000)], minlength=3)
+    assert picks.min() > 1850  # ~2000 each
+    rng = sample_rng(3, 4)
+    assert all(-2.0 <= rng.uniform(-2.0, 3.0) <= 3.0 for _ in range(1000))
+    with pytest.raises(IndexError):
+        rng.choice([])
+
+
 # -- BEV augmentation ---------------------------------------------------------------------------
 TRANSFORMS = [BEVTransform(17.0, 1.04, False, False), BEVTransform(-12.0, 0.96, True, False),
               BEVTransform(5.0, 1.0, False, True), BEVTransform(-20.0, 1.05, True, True)]

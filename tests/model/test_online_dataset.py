@@ -119,20 +119,20 @@ def test_a_batch_pickles_as_it_was():
     narrowed on the way whatever their range; a batch of large tensors goes torch's shared-memory way."""
     import pickle
 
-    from depthlabels.model._transport import PIPE_BYTES as _PIPE_BYTES, batch_from_wire as _batch_from_wire
+    from depthlabels.model._transport import PIPE_BYTES, batch_from_wire
 
     for top in (16, 300, 70000):  # uint8, int16, no narrower type
         bins = torch.arange(2 * 6 * 4 * 5, dtype=torch.int64).reshape(2, 6, 4, 5) % (top + 1)
         batch = collate_targets([{"token": "a", "bins": bins[0], "fg": bins[0] > 3, "depth": bins[0].float()},
                                  {"token": "b", "bins": bins[1], "fg": bins[1] > 3, "depth": bins[1].float()}])
         reduced = batch.__reduce__()
-        assert reduced[0] is _batch_from_wire
+        assert reduced[0] is batch_from_wire
         back = pickle.loads(pickle.dumps(batch))
         assert back["token"] == ["a", "b"] and set(back) == set(batch)
         for key in ("bins", "fg", "depth"):
             assert back[key].dtype == batch[key].dtype and torch.equal(back[key], batch[key]), (top, key)
-    big = collate_targets([{"token": "a", "images": torch.zeros(_PIPE_BYTES // 4 + 1)}])
-    assert big.__reduce__()[0] is not _batch_from_wire
+    big = collate_targets([{"token": "a", "images": torch.zeros(PIPE_BYTES // 4 + 1)}])
+    assert big.__reduce__()[0] is not batch_from_wire
     assert torch.equal(pickle.loads(pickle.dumps(big))["images"], big["images"])
 
 
@@ -164,6 +164,30 @@ def test_worker_batches_stay_intact_while_held_and_their_slots_come_back(source)
     del held, kept
     gc.collect()
     assert not any(memory[:_transport._SLOTS].any() for memory in pools)  # all let go: every slot free
+
+
+def test_a_worker_batch_changed_after_collate_is_sent_as_changed(monkeypatch):
+    """In a worker, collate_targets copies a small batch into a slot at once; a collate function that
+    wraps it and then changes the batch gets the changed batch sent (the slot given back), not the copy."""
+    import pickle
+
+    from depthlabels.model import _transport
+
+    monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: object())  # as in a worker
+    monkeypatch.setattr(_transport._WorkerPool, "_current", None)
+    items = [{"token": t, "bins": torch.full((6, 4, 5), k), "depth": torch.rand(6, 4, 5)} for k, t in enumerate("ab")]
+    plain = collate_targets(items)
+    assert isinstance(plain.wire, _transport._SlotMessage)  # through a slot
+    back = pickle.loads(pickle.dumps(plain))
+    assert all(torch.equal(back[k], plain[k]) for k in ("bins", "depth")) and back["token"] == ["a", "b"]
+    changed = collate_targets(items)
+    pool = _transport._WorkerPool._current
+    assert pool.memory[:_transport._SLOTS].sum() == 2  # both batches' slots taken
+    changed["extra"] = torch.ones(3)
+    changed["depth"] = changed["depth"] * 2
+    back = pickle.loads(pickle.dumps(changed))
+    assert torch.equal(back["extra"], torch.ones(3)) and torch.equal(back["depth"], changed["depth"])
+    assert pool.memory[:_transport._SLOTS].sum() == 1  # the changed batch's slot was given back
 
 
 _FRESH = """
