@@ -34,7 +34,7 @@ import logging
 import math
 import weakref
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -460,7 +460,7 @@ class OnlineTargets:
             _object_targets(boxes, box_start, np.zeros(0, np.bool_), lidar2img, (16, 16), self.config)
 
     def batch(self, samples: Sequence[Any], indices: Sequence[int], epoch: int = 0,
-              points: Sequence[Any] | None = None) -> AugmentedBatch:
+              points: Sequence[Any] | None = None, *, empty: Callable[..., np.ndarray] = np.empty) -> AugmentedBatch:
         """Samples ``indices`` (their ``samples``) augmented, with their targets, made together.
 
         Sample b's augmentation is drawn from (seed, epoch, ``indices[b]``) and its targets made by
@@ -476,6 +476,10 @@ class OnlineTargets:
         epoch : int
         points : sequence, optional
             Each sample's points, as :meth:`__call__` takes them (needed for the LiDAR kinds).
+        empty : callable, optional
+            ``empty(shape, dtype)`` → an uninitialised array, for the (B, M, H_out, W_out) float32
+            depth maps of the fused kernel (rules exact / corners / crossdtr): a DataLoader worker
+            makes them in the shared memory its batch leaves through. Default ``np.empty``.
         """
         samples, indices = list(samples), [int(i) for i in indices]
         if not samples or len(samples) != len(indices):
@@ -504,7 +508,8 @@ class OnlineTargets:
                                     for k in ("boxes2d", "valid", "box_depth"))
         else:
             keep = np.concatenate([a.keep for a in arrays])
-            uv, valid, box_depth, depth, owner, bins = _object_targets(boxes, box_start, keep, lidar2img, size, config)
+            uv, valid, box_depth, depth, owner, bins = _object_targets(boxes, box_start, keep, lidar2img, size, config,
+                                                                       empty)
         out_shape = config.output_shape(size)
         maps = depth.shape
         lidar = obj_lidar = None
@@ -551,7 +556,8 @@ class OnlineTargets:
 
 
 def _object_targets(boxes: np.ndarray, box_start: np.ndarray, keep: np.ndarray, lidar2img: np.ndarray,
-                    size: tuple[int, int], config: DepthConfig) -> tuple[np.ndarray, ...]:
+                    size: tuple[int, int], config: DepthConfig,
+                    empty: Callable[..., np.ndarray] = np.empty) -> tuple[np.ndarray, ...]:
     """A batch's object targets in one kernel call (rules exact / corners / crossdtr): each sample's
     are ``object_depth_targets``' fused path on its rows of ``boxes`` / ``keep`` and its ``lidar2img``.
 
@@ -566,7 +572,7 @@ def _object_targets(boxes: np.ndarray, box_start: np.ndarray, keep: np.ndarray, 
     total = int(box_start[-1])
     out_h, out_w, cell_h, cell_w = config.output_shape(size)
     maps = (count, cams, out_h, out_w)
-    depth, owner, bins = np.empty(maps, np.float32), np.empty(maps, np.int32), np.empty(maps, config.bins_dtype)
+    depth, owner, bins = empty(maps, np.float32), np.empty(maps, np.int32), np.empty(maps, config.bins_dtype)
     uv, valid, box_depth = np.empty(cams * total * 4), np.empty(cams * total, np.bool_), np.empty(cams * total)
     batch_targets_kernel(boxes, box_start, keep, lidar2img, float(size[1]), float(size[0]), RULE_CODE[config.rule],
                          config.z_near, config.depth_filter, config.depth_min, config.depth_max,

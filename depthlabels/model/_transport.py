@@ -41,9 +41,11 @@ class TargetsBatch(dict):
     lists for other values. Pickled in a DataLoader worker (which is how a batch leaves it), a small
     batch goes through the worker's slot pool or pipe (see the module's docstring)."""
 
-    def __init__(self, *args: Any, narrow: Mapping[str, np.ndarray] | None = None, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, narrow: Mapping[str, np.ndarray] | None = None, slot: SlotBuffer | None = None,
+                 **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.narrow = dict(narrow or {})  # int64 tensors' values in a narrower dtype, when known
+        self.slot = slot  # the worker's slot its tensors were made in, if any
 
     def __reduce__(self):
         wire = getattr(self, "wire", None)
@@ -64,7 +66,7 @@ class TargetsBatch(dict):
         """In a DataLoader worker: make what is sent now, in the worker's thread, rather than in the
         queue's feeder thread (which pickles while holding the GIL the worker needs)."""
         if torch.utils.data.get_worker_info() is not None:
-            wire = self._small() and _WorkerPool.get().put(self)
+            wire = self._small() and _WorkerPool.get().put(self, self.slot)
             self.wire, self._made_from = wire or self._wire(), self._contents()
         return self
 
@@ -118,8 +120,9 @@ def batch_from_wire(arrays: dict[str, Any]) -> TargetsBatch:
 
 
 class _WorkerPool:
-    """A worker process's slots in shared memory: a uint8 tensor of ``_HEADER`` busy flags (1 while the
-    main process has not copied a slot out) and ``_SLOTS`` slots of ``capacity`` bytes."""
+    """A worker process's slots in shared memory: a uint8 tensor of ``_HEADER`` busy flags (1 from
+    the moment a slot is taken until the main process lets go of its batch) and ``_SLOTS`` slots of
+    ``capacity`` bytes."""
 
     _current: _WorkerPool | None = None  # of this process
     _ids = itertools.count()
@@ -140,30 +143,41 @@ class _WorkerPool:
             pool = cls._current = _EmptyPool()
         return pool
 
-    def put(self, batch: Mapping[str, Any]) -> _SlotMessage | None:
-        """``batch``'s tensors copied into a free slot, or None (no free slot: send it through the pipe)."""
-        layout, offset = [], 0
-        for key, value in batch.items():
-            if isinstance(value, torch.Tensor):
-                layout.append((key, str(value.numpy().dtype.str), tuple(value.shape), offset))
-                offset += -(-value.nbytes // _ALIGN) * _ALIGN
-            else:
-                layout.append((key, None, value, None))
-        if offset > self.capacity:  # a larger batch than the pool's first: a larger pool
-            pool = _WorkerPool._current = _WorkerPool(max(2 * self.capacity, _capacity(offset)))
-            return pool.put(batch)
+    def reserve(self) -> SlotBuffer | None:
+        """A free slot, taken (None: every slot is taken)."""
         free = np.flatnonzero(self.memory[:_SLOTS] == 0)
         if not free.size:
             return None
         slot = int(free[0])
-        base = _HEADER + slot * self.capacity
-        for key, dtype, shape, start in layout:
-            if dtype is not None:
-                array = batch[key].numpy()
-                view = np.ndarray(shape, np.dtype(dtype), self.memory, base + start)
-                view[...] = array
         self.memory[slot] = 1
-        return _SlotMessage(self, slot, layout)
+        return SlotBuffer(self, slot)
+
+    def put(self, batch: Mapping[str, Any], reserved: SlotBuffer | None = None) -> _SlotMessage | None:
+        """The message of ``batch`` in a slot: its tensors that already lie in ``reserved`` stay where
+        they are, the others are copied in. None when no slot is free (send it through the pipe)."""
+        arrays = {k: v.numpy() for k, v in batch.items() if isinstance(v, torch.Tensor)}
+        buffer = reserved if reserved is not None and reserved.pool is self and reserved.room_for(arrays) else None
+        if buffer is None:
+            total = sum(_aligned(a.nbytes) for a in arrays.values())
+            if total > self.capacity:  # a larger batch than the pool's first: a larger pool
+                pool = _WorkerPool._current = _WorkerPool(max(2 * self.capacity, _capacity(total)))
+                return pool.put(batch)
+            buffer = self.reserve()
+            if buffer is None:
+                return None
+        layout = []
+        for key, value in batch.items():
+            if key in arrays:
+                array = arrays[key]
+                start = buffer.offset_of(array)
+                if start is None:
+                    copy = buffer.empty(array.shape, array.dtype)
+                    copy[...] = array
+                    start = buffer.offset_of(copy)
+                layout.append((key, array.dtype.str, array.shape, start))
+            else:
+                layout.append((key, None, value, None))
+        return _SlotMessage(buffer, layout)
 
 
 class _EmptyPool(_WorkerPool):
@@ -173,29 +187,89 @@ class _EmptyPool(_WorkerPool):
         self.pid = os.getpid()
         self.capacity = 0
 
+    def reserve(self) -> None:
+        return None
+
+
+def _aligned(nbytes: int) -> int:
+    return -(-nbytes // _ALIGN) * _ALIGN
+
 
 def _capacity(nbytes: int) -> int:
     """Slot size for batches of ``nbytes``: a quarter more, in 64 KB steps."""
     return -(-(nbytes + nbytes // 4) // (64 << 10)) * (64 << 10)
 
 
+class SlotBuffer:
+    """A slot taken in a worker for one batch: :meth:`empty` makes its arrays in place, so the batch
+    is made where it is sent from and needs no copy.
+
+    The slot is free again when the arrays made in it are all gone, unless the batch was sent
+    (:meth:`hand_over`): the main process then frees it when it lets go of the batch.
+    """
+
+    def __init__(self, pool: _WorkerPool, slot: int) -> None:
+        self.pool, self.slot = pool, slot
+        start = _HEADER + slot * pool.capacity
+        self._owner = _SlotOwner(pool.memory[start:start + pool.capacity])
+        self._release = weakref.finalize(self._owner, _free_slot, pool.memory, slot)
+        self._bytes = np.asarray(self._owner)  # what the arrays made here view
+        self._address = self._bytes.__array_interface__["data"][0]
+        self.used = 0
+
+    def empty(self, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        """An uninitialised array in the slot (a plain ``np.empty`` one when the slot is full)."""
+        dtype = np.dtype(dtype)
+        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        if self.used + nbytes > self._bytes.size:
+            return np.empty(shape, dtype)
+        out = np.ndarray(shape, dtype, self._bytes, self.used)
+        self.used += _aligned(nbytes)
+        return out
+
+    def offset_of(self, array: np.ndarray) -> int | None:
+        """Where a C-contiguous array made in this slot starts (bytes), else None."""
+        at = array.__array_interface__["data"][0] - self._address
+        if array.flags.c_contiguous and 0 <= at and at + array.nbytes <= self.used:
+            return at
+        return None
+
+    def room_for(self, arrays: Mapping[str, np.ndarray]) -> bool:
+        """Whether the arrays not made here fit in what is left of the slot."""
+        need = sum(_aligned(a.nbytes) for a in arrays.values() if self.offset_of(a) is None)
+        return self.used + need <= self._bytes.size
+
+    def hand_over(self) -> None:
+        """The batch was sent: the main process frees the slot (the worker's arrays may go first)."""
+        self._release.detach()
+
+
 class _SlotMessage:
     """What the pipe carries for a batch in a slot: the pool (only with its first message), the slot
     and the arrays' layout in it."""
 
-    def __init__(self, pool: _WorkerPool, slot: int, layout: list) -> None:
-        self.pool, self.slot, self.layout = pool, slot, layout
+    def __init__(self, buffer: SlotBuffer, layout: list) -> None:
+        self.buffer, self.layout = buffer, layout
 
     def release(self) -> None:
-        """Free the slot without sending it (the batch changed after it was copied in)."""
-        self.pool.memory[self.slot] = 0
+        """Not sent (the batch changed after it was put): the slot is freed with its arrays."""
+        self.buffer = None
 
     def reduce(self):
         # Pickled in the queue's feeder thread, in the order the batches are sent: the first
         # message of a pool carries it, and the main process unpickles that one first.
-        tensor = None if self.pool.sent else self.pool.tensor
-        self.pool.sent = True
-        return (batch_from_slot, (self.pool.id, tensor, self.pool.capacity, self.slot, self.layout))
+        pool = self.buffer.pool
+        tensor = None if pool.sent else pool.tensor
+        pool.sent = True
+        self.buffer.hand_over()
+        return (batch_from_slot, (pool.id, tensor, pool.capacity, self.buffer.slot, self.layout))
+
+
+def reserve_slot() -> SlotBuffer | None:
+    """In a DataLoader worker whose pool exists: a free slot to make a batch in; else None."""
+    if torch.utils.data.get_worker_info() is None:
+        return None
+    return _WorkerPool.get().reserve()
 
 
 #: The main process's view of the workers' pools, by pool id.

@@ -21,7 +21,7 @@ import torch
 from ..errors import ConfigError, DatasetError, StoreError
 from ..frame import CameraFrame, store_camera_frame
 from ._checks import pair
-from ._transport import TargetsBatch
+from ._transport import TargetsBatch, reserve_slot
 
 __all__ = ["DepthTargetsDataset", "OnlineTargetsDataset", "collate_targets", "read_image"]
 
@@ -227,23 +227,38 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         also holds the stacked batch, which :func:`collate_targets` returns as it is."""
         if self.transform is not None:  # a transform of each item dict: items one by one
             return [self[i] for i in indices]
-        return _CollatedItems(self._arrays(indices))
+        slot = None if self.images else reserve_slot()  # a worker's batch of images goes torch's way
+        return _CollatedItems(self._arrays(indices, slot), slot)
 
-    def _arrays(self, indices: Sequence[int]) -> dict[str, Any]:
-        """The items of ``indices`` as stacked numpy arrays (a leading B axis) and a list of tokens;
-        ``bins`` in the targets' own integer dtype (the items' int64 comes later: a DataLoader worker
-        sends the narrow one)."""
+    def _arrays(self, indices: Sequence[int], slot: Any = None) -> dict[str, Any]:
+        """The items of ``indices`` as stacked numpy arrays (a leading B axis) and a list of tokens.
+
+        In a DataLoader worker, ``slot`` (a :class:`~depthlabels.model._transport.SlotBuffer`) is
+        where the batch's arrays are made, so that it leaves the worker without a copy; then ``bins``
+        is int64 already. Otherwise ``bins`` is in the targets' own integer dtype (widened later).
+        """
         indices = [int(i) for i in indices]
         samples = [self.source[i] for i in indices]
         points = [self.source.points(i) for i in indices] if self.targets.needs_points else None
-        got = self.targets.batch(samples, indices, self.epoch, points)
+        empty = np.empty if slot is None else slot.empty
+        got = self.targets.batch(samples, indices, self.epoch, points, empty=empty)
+        lidar2img = empty(got.lidar2img.shape, np.float32)
+        lidar2img[...] = got.lidar2img
+        bev = empty((len(indices), 3, 3), np.float32)
+        for b, aug in enumerate(got.augmentations):
+            bev[b] = aug.bev.matrix
+        if slot is None:
+            bins = got.bins
+        else:
+            bins = empty(got.bins.shape, np.int64)
+            bins[...] = got.bins
         out: dict[str, Any] = {
             "token": list(got.tokens),
-            "lidar2img": got.lidar2img.astype(np.float32),
-            "bins": got.bins,
-            "fg": got.fg,
+            "lidar2img": lidar2img,
+            "bins": bins,
+            "fg": np.greater_equal(got.owner, 0, out=empty(got.owner.shape, np.bool_)),
             "depth": got.depth,
-            "bev": np.stack([aug.bev.matrix for aug in got.augmentations]).astype(np.float32),
+            "bev": bev,
         }
         if got.lidar_depth is not None:
             out["lidar_depth"] = got.lidar_depth
@@ -278,8 +293,9 @@ class _CollatedItems(SequenceABC):
     for. :func:`collate_targets` takes the stacked batch as it is and never makes them.
     """
 
-    def __init__(self, arrays: dict[str, Any]) -> None:
-        self.arrays = arrays  # numpy, a leading B axis; bins narrow
+    def __init__(self, arrays: dict[str, Any], slot: Any = None) -> None:
+        self.arrays = arrays  # numpy, a leading B axis; bins narrow, or int64 when made in a worker's slot
+        self.slot = slot
         self._batch: dict[str, Any] | None = None
         self._items: list[dict[str, Any]] | None = None
 
@@ -287,14 +303,14 @@ class _CollatedItems(SequenceABC):
     def batch(self) -> dict[str, Any]:
         """The stacked batch: tensors (int64 bins) and lists."""
         if self._batch is None:
-            self._batch = {k: (torch.from_numpy(v.astype(np.int64) if k in _WIDENED else v)
+            self._batch = {k: (torch.from_numpy(v.astype(np.int64, copy=False) if k in _WIDENED else v)
                                if isinstance(v, np.ndarray) else v) for k, v in self.arrays.items()}
         return self._batch
 
     @property
     def narrow(self) -> dict[str, np.ndarray]:
         """The int64 arrays of :attr:`batch` in their narrower dtype (what a worker sends)."""
-        return {k: self.arrays[k] for k in _WIDENED if k in self.arrays}
+        return {k: self.arrays[k] for k in _WIDENED if k in self.arrays and self.arrays[k].dtype != np.int64}
 
     def __len__(self) -> int:
         return len(self.arrays["token"])
@@ -318,7 +334,7 @@ def collate_targets(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     shared memory or the worker's pipe for it (``depthlabels/model/_transport.py``).
     """
     if isinstance(items, _CollatedItems):
-        return TargetsBatch(items.batch, narrow=items.narrow).prepare()
+        return TargetsBatch(items.batch, narrow=items.narrow, slot=items.slot).prepare()
     if not items:
         raise ConfigError("collate_targets: no items to collate")
     out = TargetsBatch()

@@ -190,6 +190,37 @@ def test_a_worker_batch_changed_after_collate_is_sent_as_changed(monkeypatch):
     assert pool.memory[:_transport._SLOTS].sum() == 1  # the changed batch's slot was given back
 
 
+def test_a_worker_makes_its_batch_in_the_slot_it_sends_and_frees_what_it_does_not_send(source, monkeypatch):
+    """In a worker (once its pool exists), a batch's maps are made in a free slot and sent from there
+    with no copy; a slot whose batch is dropped unsent (another collate function) is free again."""
+    import gc
+
+    from depthlabels.model import _transport
+
+    monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: object())  # as in a worker
+    monkeypatch.setattr(_transport._WorkerPool, "_current", None)
+    online = OnlineTargets(CONFIG, POLICY, BEVAugConfig.preset("bevdet"), seed=2)
+    data = OnlineTargetsDataset(source, online, images=False)
+    first = collate_targets(data.__getitems__([0, 1, 2]))  # the first batch makes the pool, copied in
+    pool = _transport._WorkerPool._current
+    assert isinstance(first.wire, _transport._SlotMessage) and pool.memory[:_transport._SLOTS].sum() == 1
+    items = data.__getitems__([3, 4, 5])
+    assert items.slot is not None and pool.memory[:_transport._SLOTS].sum() == 2
+    made, slot = items.slot.used, items.slot.slot
+    batch = collate_targets(items)
+    assert batch.wire.buffer is items.slot and items.slot.used == made  # sent from where it was made
+    for key, tensor in batch.items():
+        if isinstance(tensor, torch.Tensor):
+            assert items.slot.offset_of(tensor.numpy()) is not None, key
+    expect = collate_targets([OnlineTargetsDataset(source, online, images=False)[i] for i in (3, 4, 5)])
+    for key in ("bins", "fg", "depth", "lidar2img", "bev"):
+        assert batch[key].dtype == expect[key].dtype and torch.equal(batch[key], expect[key]), key
+    assert pool.memory[slot] == 1
+    del items, batch, tensor
+    gc.collect()
+    assert pool.memory[slot] == 0  # dropped unsent: its slot is free again
+
+
 _FRESH = """
 import sys
 import depthlabels as dl
