@@ -16,9 +16,10 @@ BEV policy (random resize / crop / flip, rotation / scale / flip), object target
   process (goal: >= 5,000 samples/s per process), and samples per CPU second of the processes
   doing the work (this process with ``num_workers=0``, the workers' with 2; read from
   /proc/PID/stat), which other load on the machine disturbs less than the wall clock;
-* the same batches in this process, back to back and with a 0.3 ms sleep after each (a worker
-  sleeps while it waits for its next index): samples per CPU second, which tells how much a
-  sleeping core costs on this machine (on a virtual machine it can come back with cold caches);
+* ``num_workers=1`` with this process and its worker allowed every core, then confined to one
+  (``os.sched_setaffinity``): a faster one-core run means the two processes cost each other more
+  when they run at once on two cores than sharing one does (so on the 2-vCPU development
+  machine: docs/training.md);
 * with images (JPEG decoding + the warp, batches made as the DataLoader makes them, in this
   process): samples/s, and the share of the time spent making the targets (goal: under 5 %).
 
@@ -111,29 +112,6 @@ def _loader_rate(data, items: int, workers: int, batch_size: int) -> tuple[float
     return seen / wall, seen / max(cpu, 1e-9)
 
 
-def _paused_rate(data, items: int, batch_size: int, pause: float) -> tuple[float, float]:
-    """Samples per CPU second of this process fetching batches as a DataLoader does (``__getitems__`` +
-    ``collate_targets``), without a pause and with a ``pause`` s sleep after each batch, as a worker
-    sleeps while it waits for its next index. On a virtual machine, a core that sleeps can come back
-    slower (its caches taken by other work): the same batches then cost more CPU."""
-    import numpy as np
-
-    from depthlabels.model import collate_targets
-
-    rng = np.random.default_rng(0)
-    batches = [[int(i) for i in rng.integers(0, len(data), batch_size)] for _ in range(-(-items // batch_size))]
-    rates = []
-    for wait in (0.0, pause):
-        collate_targets(data.__getitems__(batches[0]))
-        cpu = time.process_time()
-        for indices in batches:
-            collate_targets(data.__getitems__(indices))
-            if wait:
-                time.sleep(wait)
-        rates.append(len(batches) * batch_size / max(time.process_time() - cpu, 1e-9))
-    return rates[0], rates[1]
-
-
 def _targets_share(data, count: int, batch_size: int) -> tuple[float, float]:
     """(samples/s with images, share of the time spent in OnlineTargets.batch), batches as a DataLoader
     fetches them (``__getitems__``), in this process."""
@@ -205,9 +183,18 @@ def main() -> None:
               f"({per_process:.0f} per process; {cpu_rate:.0f} per CPU second of the "
               f"{'workers' if workers else 'process'}; x{per_process / anchor:.1f} the format-1 read per process; "
               "goal >= 5000 per process)")
-    busy, paused = _paused_rate(data, args.items, args.batch_size, 3e-4)
-    print(f"the same batches in this process: {busy:.0f} per CPU second; with a 0.3 ms sleep after each batch "
-          f"(as a worker waits for its next index): {paused:.0f} per CPU second (x{busy / paused:.2f} the CPU a sample)")
+    if hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) > 1:
+        cpus = os.sched_getaffinity(0)
+        rates = {}
+        for label, allowed in (("both cores", cpus), ("one core", {min(cpus)})):
+            os.sched_setaffinity(0, allowed)  # the worker, forked, inherits it
+            try:
+                rates[label] = _loader_rate(data, args.items, 1, args.batch_size)[0]
+            finally:
+                os.sched_setaffinity(0, cpus)
+        print(f"num_workers=1 (a worker and this process), batch {args.batch_size}: {rates['both cores']:.0f} samples/s "
+              f"on {len(cpus)} cores, {rates['one core']:.0f} on one core (x{rates['one core'] / rates['both cores']:.2f}: "
+              "what the two processes running at once on two cores cost each other here)")
     with_images = OnlineTargetsDataset(source, online, images=True)
     rate, share = _targets_share(with_images, args.image_items, args.batch_size)
     print(f"with JPEG decoding + warp, num_workers=0, batch {args.batch_size}: {rate:9.1f} samples/s; "

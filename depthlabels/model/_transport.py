@@ -17,6 +17,7 @@ batches) or it is larger than a slot, and through torch's shared memory when it 
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import uuid
 import weakref
@@ -220,7 +221,7 @@ class SlotBuffer:
     def empty(self, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
         """An uninitialised array in the slot (a plain ``np.empty`` one when the slot is full)."""
         dtype = np.dtype(dtype)
-        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        nbytes = math.prod(shape) * dtype.itemsize
         if self.used + nbytes > self._bytes.size:
             return np.empty(shape, dtype)
         out = np.ndarray(shape, dtype, self._bytes, self.used)
