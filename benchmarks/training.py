@@ -193,8 +193,8 @@ def main() -> None:
             finally:
                 os.sched_setaffinity(0, cpus)
         print(f"num_workers=1 (a worker and this process), batch {args.batch_size}: {rates['both cores']:.0f} samples/s "
-              f"on {len(cpus)} cores, {rates['one core']:.0f} on one core (x{rates['one core'] / rates['both cores']:.2f}: "
-              "what the two processes running at once on two cores cost each other here)")
+              f"on {len(cpus)} cores, {rates['one core']:.0f} on one core (one core / {len(cpus)}: "
+              f"x{rates['one core'] / rates['both cores']:.2f})")
     with_images = OnlineTargetsDataset(source, online, images=True)
     rate, share = _targets_share(with_images, args.image_items, args.batch_size)
     print(f"with JPEG decoding + warp, num_workers=0, batch {args.batch_size}: {rate:9.1f} samples/s; "
