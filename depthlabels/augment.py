@@ -210,10 +210,10 @@ class ImageAugConfig:
             crop_h = int((1 - float(np.mean(self.bot_pct_lim))) * new_h) - fh
             crop_w = int(max(0, new_w - fw) / 2)
             flip, rotate = False, 0.0
-        if new_w < 1 or new_h < 1:
+        if new_w < 1 or new_h < 1 or not (resize > 0 and math.isfinite(resize)):
             raise ConfigError(f"ImageAugConfig: resize {resize:g} of a {h}x{w} image leaves no pixels")
-        return CameraFrame(source_size=(h, w), size=(fh, fw), resize=resize, resized_size=(new_h, new_w),
-                           crop=(crop_w, crop_h), flip=flip, rotate_deg=rotate)
+        # every field in CameraFrame's normal form: ints, a positive float, a bool, a finite float
+        return CameraFrame._unchecked((h, w), (fh, fw), resize, (new_h, new_w), (crop_w, crop_h), flip, rotate)
 
     def sample_cameras(self, source_sizes: Sequence[Sequence[int]], rng: Any = None, *,
                        train: bool = True) -> list[CameraFrame]:

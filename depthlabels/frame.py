@@ -98,6 +98,18 @@ class CameraFrame:
 
     # -- constructors ---------------------------------------------------------------------------
     @classmethod
+    def _unchecked(cls, source_size: tuple[int, int], size: tuple[int, int], resize: float,
+                   resized_size: tuple[int, int], crop: tuple[int | float, int | float], flip: bool,
+                   rotate_deg: float) -> CameraFrame:
+        """A frame of fields already in their normal form (what ``__post_init__`` would make of
+        them): the augmentation policies make one per camera per sample, where the checks cost as
+        much as the draws."""
+        frame = object.__new__(cls)
+        frame.__dict__.update(source_size=source_size, size=size, resize=resize, resized_size=resized_size,
+                              crop=crop, flip=flip, rotate_deg=rotate_deg)
+        return frame
+
+    @classmethod
     def identity(cls, size: Sequence[int]) -> CameraFrame:
         """The frame that leaves an image of ``size`` (H, W) as it is."""
         return cls(source_size=size, size=size)

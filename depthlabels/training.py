@@ -165,13 +165,14 @@ class Augmentation:
         if cams.shape != (len(self.frames), 4, 4):
             raise ConfigError(f"lidar2img: expected ({len(self.frames)}, 4, 4) for {len(self.frames)} camera "
                               f"frames, got {cams.shape}")
-        cams_out, _ = _augment_batch([self], cams[None], np.zeros((0, 7)), np.zeros(2, np.int64))
+        cams_out, _, _ = _augment_batch([self], cams[None], np.zeros((0, 7)), np.zeros(2, np.int64))
         return cams_out[0]
 
 
 def _augment_batch(augmentations: Sequence[Augmentation], src_cams: np.ndarray, boxes: np.ndarray,
-                   box_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(B, M, 4, 4) augmented ``lidar2img`` and (sum N, 7) BEV-moved boxes of a batch, in one kernel call.
+                   box_start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(B, M, 4, 4) augmented ``lidar2img``, (sum N, 7) BEV-moved boxes and (B, 3, 3) BEV matrices of a
+    batch, in one kernel call, which makes the frames' matrices from their parameters too.
 
     ``src_cams`` (B, M, 4, 4) float64 source frame; ``boxes`` (sum N, 7) float64, sample b's rows
     ``box_start[b]:box_start[b + 1]``. A sample without BEV augmentation keeps its boxes and gets
@@ -180,27 +181,37 @@ def _augment_batch(augmentations: Sequence[Augmentation], src_cams: np.ndarray, 
     from ._kernels.online import augment_kernel  # numba, imported on first use
 
     count, cams = src_cams.shape[:2]
-    img_aug = np.empty((count, cams, 3, 3))
-    bev = np.empty((count, 3, 3))
-    yaw = np.empty(count)
-    flip = np.empty((count, 2), np.bool_)
-    moved = np.empty(count, np.bool_)
-    for b, aug in enumerate(augmentations):
+    rows: list[tuple[float, ...]] = []
+    frame_of: list[int] = []
+    for aug in augmentations:
         frames = aug.frames
-        if frames and all(f is frames[0] for f in frames):  # PETR: one frame for every camera
-            img_aug[b] = frames[0].matrix
+        if len(frames) != cams:
+            raise ConfigError(f"augmentation: {len(frames)} camera frames for {cams} cameras")
+        first = frames[0] if frames else None
+        if all(f is first for f in frames):  # PETR: one frame for every camera, one row
+            frame_of += [len(rows)] * cams
+            rows.append(_frame_row(first))
         else:
-            for m, frame in enumerate(frames):
-                img_aug[b, m] = frame.matrix
-        t = aug.bev
-        moved[b] = t != _IDENTITY
-        bev[b] = t.matrix
-        yaw[b] = math.radians(t.rotate_deg)
-        flip[b] = t.flip_dx, t.flip_dy
+            frame_of += range(len(rows), len(rows) + cams)
+            rows += [_frame_row(f) for f in frames]
+    transforms = np.array([(t.rotate_deg, t.scale, t.flip_dx, t.flip_dy) for t in (a.bev for a in augmentations)],
+                          np.float64).reshape(count, 4)
     cams_out = np.empty_like(src_cams)
     boxes_out = np.empty_like(boxes)
-    augment_kernel(src_cams, img_aug, bev, yaw, flip, moved, box_start, boxes, cams_out, boxes_out)
-    return cams_out, boxes_out
+    bev_out = np.empty((count, 3, 3))
+    augment_kernel(src_cams, np.array(rows, np.float64).reshape(-1, 7),
+                   np.array(frame_of, np.int64).reshape(count, cams), transforms, box_start, boxes,
+                   cams_out, boxes_out, bev_out)
+    return cams_out, boxes_out, bev_out
+
+
+def _frame_row(frame: CameraFrame | None) -> tuple[float, ...]:
+    """A camera frame's parameters as ``_kernels.online.image_matrix`` reads them."""
+    if frame is None:
+        return (1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0)
+    crop, size = frame.crop, frame.size
+    return (frame.resize, float(crop[0]), float(crop[1]), 1.0 if frame.flip else 0.0, frame.rotate_deg,
+            float(size[1]), float(size[0]))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -273,6 +284,7 @@ class AugmentedBatch:
     _valid: np.ndarray | None = None  # (M · sum N,)
     _box_depth: np.ndarray | None = None  # (M · sum N,)
     _points: tuple[np.ndarray | None, ...] = ()
+    bev: np.ndarray | None = None  # (B, 3, 3) float64: each sample's ``augmentations[b].bev.matrix``
 
     def __len__(self) -> int:
         return len(self.tokens)
@@ -454,8 +466,8 @@ class OnlineTargets:
         src = np.zeros((1, 1, 4, 4))
         src[0, 0] = np.eye(4)
         box_start = np.zeros(2, np.int64)
-        lidar2img, boxes = _augment_batch([Augmentation((CameraFrame.identity((16, 16)),))], src, np.zeros((0, 7)),
-                                          box_start)
+        lidar2img, boxes, _ = _augment_batch([Augmentation((CameraFrame.identity((16, 16)),))], src,
+                                             np.zeros((0, 7)), box_start)
         if self.config.rule != "devkit":
             _object_targets(boxes, box_start, np.zeros(0, np.bool_), lidar2img, (16, 16), self.config)
 
@@ -496,7 +508,7 @@ class OnlineTargets:
                                "in one batch")
         box_start = np.cumsum([0] + [a.boxes.shape[0] for a in arrays], dtype=np.int64)
         boxes = np.concatenate([a.boxes for a in arrays])
-        lidar2img, boxes = _augment_batch(augs, np.stack([a.lidar2img for a in arrays]), boxes, box_start)
+        lidar2img, boxes, bev = _augment_batch(augs, np.stack([a.lidar2img for a in arrays]), boxes, box_start)
 
         config = self.config
         if config.rule == "devkit":  # shapely: object_depth_targets' composed path, one sample at a time
@@ -523,7 +535,7 @@ class OnlineTargets:
                                                  None if lidar is None else lidar[b],
                                                  None if obj_lidar is None else obj_lidar[b]))
         return AugmentedBatch(tuple(s.token for s in samples), tuple(augs), lidar2img, boxes, box_start, size,
-                              depth, bins, owner, config, lidar, obj_lidar, uv, valid, box_depth, tuple(moved))
+                              depth, bins, owner, config, lidar, obj_lidar, uv, valid, box_depth, tuple(moved), bev)
 
     def _lidar_targets(self, sample: Any, aug: Augmentation, points: Any, lidar2img: np.ndarray, boxes: np.ndarray,
                        depth: np.ndarray, owner: np.ndarray, size: tuple[int, int], out_shape: tuple,

@@ -390,3 +390,33 @@ def test_batch_refusals(lidar_source):
                                                          for c in source[1].cameras))
     with pytest.raises(dl.DatasetError, match="different sizes"):
         fixed.batch([source[0], small], [0, 1])
+
+
+def test_the_kernel_makes_the_frames_matrices_bit_for_bit():
+    """augment_kernel makes each camera frame's and BEV transform's matrix from their parameters:
+    the same bits as CameraFrame.matrix / BEVTransform.matrix (which the image warp and apply_* use),
+    over random frames with flips, rotations and fractional crops, and random BEV transforms."""
+    from depthlabels._kernels.online import bev_matrix, image_matrix
+    from depthlabels.augment import BEVTransform, sample_rng
+    from depthlabels.training import _frame_row
+
+    policies = [ImageAugConfig.preset("bevdet"), ImageAugConfig.preset("petr"),
+                ImageAugConfig(final_dim=(64, 176), resize_lim=(0.1, 0.13), rot_lim=(-8.0, 8.0), rand_flip=True)]
+    out = np.empty((3, 3))
+    seen_flip = seen_rotation = 0
+    for i in range(300):
+        rng = sample_rng(11, i)
+        frame = policies[i % 3].sample((900, 1600), rng)
+        fields = {f.name: getattr(frame, f.name) for f in dataclasses.fields(frame)}
+        checked = CameraFrame(**fields)  # through __post_init__: the policy's frame is already normal
+        assert checked == frame and all(type(getattr(checked, k)) is type(v) for k, v in fields.items()), frame
+        if i % 7 == 0:
+            frame = frame.rescaled((frame.size[0] // 2, frame.size[1] // 2))  # fractional crops
+        seen_flip += frame.flip
+        seen_rotation += frame.rotate_deg != 0
+        image_matrix(np.array(_frame_row(frame)), out)
+        np.testing.assert_array_equal(out, frame.matrix, err_msg=str(frame))
+        bev = BEVTransform(rng.uniform(-22.5, 22.5), rng.uniform(0.95, 1.05), rng.random() < 0.5, rng.random() < 0.5)
+        bev_matrix(np.array([bev.rotate_deg, bev.scale, bev.flip_dx, bev.flip_dy], np.float64), out)
+        np.testing.assert_array_equal(out, bev.matrix, err_msg=str(bev))
+    assert seen_flip > 50 and seen_rotation > 50

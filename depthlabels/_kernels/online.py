@@ -2,7 +2,8 @@
 
 ``augment_kernel`` moves every sample of a batch to its augmented frame — each camera's
 ``lidar2img`` through its image matrix and the BEV transform, the GT boxes through the BEV
-transform (the formulas of ``training.Augmentation.lidar2img`` and ``augment.BEVTransform``) —
+transform, the matrices made from the frames' parameters with the arithmetic of
+``geometry.image_aug_matrix`` and ``augment.BEVTransform.matrix`` (so they are the same bits) —
 and ``batch_targets_kernel`` makes each sample's object targets with the fused targets kernel
 (``_kernels.targets.targets_kernel``, the one ``object_depth_targets`` calls), so a sample's
 targets are exactly ``object_depth_targets`` of its augmented boxes and matrices. Each sample is
@@ -19,43 +20,95 @@ import numpy as np
 from .jit import kernel
 from .targets import targets_kernel
 
-__all__ = ["augment_kernel", "batch_targets_kernel"]
+__all__ = ["augment_kernel", "batch_targets_kernel", "bev_matrix", "image_matrix"]
 
 
 @kernel()
-def augment_kernel(src_cams, img_aug, bev, bev_yaw, bev_flip, moved, box_start, boxes, cams_out, boxes_out):
-    """Fill ``cams_out`` (B, M, 4, 4) and ``boxes_out`` (sum N, 7) with the augmented frames' values.
+def image_matrix(frame, out):
+    """``geometry.image_aug_matrix`` of one camera frame, the same arithmetic in the same order.
 
-    src_cams (B, M, 4, 4) float64 source ``lidar2img``; img_aug (B, M, 3, 3) float64 source pixels →
-    augmented pixels; bev (B, 3, 3) float64 ``F @ k R`` (original → augmented LiDAR frame, scale k);
-    bev_yaw (B,) float64 rotation (rad); bev_flip (B, 2) bool (x, y mirrored); moved (B,) bool
-    (False: no BEV transform, boxes and matrices pass through untouched). boxes (sum N, 7)
-    float64, sample b's rows ``box_start[b]:box_start[b + 1]``.
+    frame (7,) float64: resize, crop x0, crop y0, flip (1.0 / 0.0), rotate_deg, output W, output H
+    (the rotation is about the output centre and the flip over the output width, as
+    ``CameraFrame.matrix``). out (3, 3) float64.
+    """
+    sx = frame[0]
+    x0, y0 = frame[1], frame[2]
+    if frame[3] != 0.0:
+        a_u, t_u = -sx, frame[5] + x0
+    else:
+        a_u, t_u = sx, -x0
+    t_v = -y0
+    out[2, 0], out[2, 1], out[2, 2] = 0.0, 0.0, 1.0
+    if frame[4] == 0.0:
+        out[0, 0], out[0, 1], out[0, 2] = a_u, 0.0, t_u
+        out[1, 0], out[1, 1], out[1, 2] = 0.0, sx, t_v
+        return
+    theta = math.radians(frame[4])
+    c, s = math.cos(theta), math.sin(theta)
+    cu, cv = frame[5] / 2.0, frame[6] / 2.0
+    du, dv = t_u - cu, t_v - cv
+    out[0, 0], out[0, 1], out[0, 2] = c * a_u, s * sx, c * du + s * dv + cu
+    out[1, 0], out[1, 1], out[1, 2] = -s * a_u, c * sx, -s * du + c * dv + cv
 
-    Per camera: ``A4 @ src`` then, when moved, ``@ inv(B4)`` with ``inv(B4)[:3, :3] = Bᵀ / k²``
-    (F and R orthogonal). Per box: centre ``B @ xyz``, size ``k·(l, w, h)``, yaw + rotation, then
-    ``π - yaw`` (x mirrored), ``-yaw`` (y mirrored), wrapped by ``atan2(sin, cos)``.
+
+@kernel()
+def bev_matrix(transform, out):
+    """``augment.BEVTransform.matrix``, the same arithmetic in the same order: transform (4,) float64
+    rotate_deg, scale, flip_dx, flip_dy (1.0 / 0.0); out (3, 3) float64 ``F @ S @ R``."""
+    a = math.radians(transform[0])
+    c, s = math.cos(a), math.sin(a)
+    fx = -1.0 if transform[2] != 0.0 else 1.0
+    fy = -1.0 if transform[3] != 0.0 else 1.0
+    k = transform[1]
+    out[0, 0], out[0, 1], out[0, 2] = fx * k * c, -fx * k * s, 0.0
+    out[1, 0], out[1, 1], out[1, 2] = fy * k * s, fy * k * c, 0.0
+    out[2, 0], out[2, 1], out[2, 2] = 0.0, 0.0, k
+
+
+@kernel()
+def augment_kernel(src_cams, frames, frame_of, transforms, box_start, boxes, cams_out, boxes_out, bev_out):
+    """Fill ``cams_out`` (B, M, 4, 4), ``boxes_out`` (sum N, 7) and ``bev_out`` (B, 3, 3) with the
+    augmented frames' values.
+
+    src_cams (B, M, 4, 4) float64 source ``lidar2img``; frames (F, 7) float64 camera frames (see
+    ``image_matrix``), camera m of sample b using row ``frame_of[b, m]`` (a frame shared by every
+    camera of a sample is one row); transforms (B, 4) float64 BEV transforms (see ``bev_matrix``):
+    the identity (0, 1, 0, 0) moves nothing, boxes and matrices pass through untouched. boxes
+    (sum N, 7) float64, sample b's rows ``box_start[b]:box_start[b + 1]``.
+
+    Per camera: ``A4 @ src`` then, for a BEV transform B = F k R, ``@ inv(B4)`` with
+    ``inv(B4)[:3, :3] = Bᵀ / k²`` (F and R orthogonal). Per box: centre ``B @ xyz``, size
+    ``k·(l, w, h)``, yaw + rotation, then ``π - yaw`` (x mirrored), ``-yaw`` (y mirrored), wrapped
+    by ``atan2(sin, cos)``.
     """
     n_samples, n_cams = src_cams.shape[0], src_cams.shape[1]
     t = np.empty((4, 4))
     inv = np.empty((3, 3))
+    img_aug = np.empty((frames.shape[0], 3, 3))
+    for f in range(frames.shape[0]):
+        image_matrix(frames[f], img_aug[f])
     for b in range(n_samples):
-        k2 = bev[b, 2, 2] * bev[b, 2, 2]
+        tr = transforms[b]
+        moved = not (tr[0] == 0.0 and tr[1] == 1.0 and tr[2] == 0.0 and tr[3] == 0.0)
+        bev = bev_out[b]
+        bev_matrix(tr, bev)
+        k2 = bev[2, 2] * bev[2, 2]
         for i in range(3):
             for j in range(3):
-                inv[i, j] = bev[b, j, i] / k2
+                inv[i, j] = bev[j, i] / k2
         for m in range(n_cams):
+            aug = img_aug[frame_of[b, m]]
             for i in range(4):  # t = A4 @ src: A4 = [[A, 0], [0, 1]]
                 for j in range(4):
                     if i < 3:
                         s = 0.0
                         for q in range(3):
-                            s += img_aug[b, m, i, q] * src_cams[b, m, q, j]
+                            s += aug[i, q] * src_cams[b, m, q, j]
                         t[i, j] = s
                     else:
                         t[i, j] = src_cams[b, m, 3, j]
             for i in range(4):
-                if moved[b]:  # t @ inv(B4): inv(B4) = [[Bᵀ/k², 0], [0, 1]]
+                if moved:  # t @ inv(B4): inv(B4) = [[Bᵀ/k², 0], [0, 1]]
                     for j in range(3):
                         s = 0.0
                         for q in range(3):
@@ -65,21 +118,22 @@ def augment_kernel(src_cams, img_aug, bev, bev_yaw, bev_flip, moved, box_start, 
                 else:
                     for j in range(4):
                         cams_out[b, m, i, j] = t[i, j]
-        scale = bev[b, 2, 2]
+        scale = bev[2, 2]
+        yaw_rotation = math.radians(tr[0])
         for n in range(box_start[b], box_start[b + 1]):
-            if not moved[b]:
+            if not moved:
                 for j in range(7):
                     boxes_out[n, j] = boxes[n, j]
                 continue
             x, y, z = boxes[n, 0], boxes[n, 1], boxes[n, 2]
             for i in range(3):
-                boxes_out[n, i] = bev[b, i, 0] * x + bev[b, i, 1] * y + bev[b, i, 2] * z
+                boxes_out[n, i] = bev[i, 0] * x + bev[i, 1] * y + bev[i, 2] * z
             for j in range(3, 6):
                 boxes_out[n, j] = boxes[n, j] * scale
-            yaw = boxes[n, 6] + bev_yaw[b]
-            if bev_flip[b, 0]:
+            yaw = boxes[n, 6] + yaw_rotation
+            if tr[2] != 0.0:
                 yaw = math.pi - yaw
-            if bev_flip[b, 1]:
+            if tr[3] != 0.0:
                 yaw = -yaw
             boxes_out[n, 6] = math.atan2(math.sin(yaw), math.cos(yaw))
 

@@ -245,8 +245,7 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         lidar2img = empty(got.lidar2img.shape, np.float32)
         lidar2img[...] = got.lidar2img
         bev = empty((len(indices), 3, 3), np.float32)
-        for b, aug in enumerate(got.augmentations):
-            bev[b] = aug.bev.matrix
+        bev[...] = got.bev
         if slot is None:
             bins = got.bins
         else:
