@@ -3,15 +3,20 @@
 torch moves each tensor of a worker's batch through its own shared-memory file and passes its
 descriptor through the worker's pipe (~0.1 ms a tensor on each side). Pickled as bytes through
 the pipe instead, a targets-only batch (~0.3 MB at batch 8, stride 16, 6 cameras) costs
-~0.3 ms of CPU on each side, most of it in the pipe's system calls (64 KB at a time). Both cost
-more than making the targets. So a worker process keeps one pool of slots in shared memory,
-which reaches the main process once, with the first batch that uses it. After that, a batch is
-copied into a free slot and only its layout goes through the pipe (~1 KB); the main process's
-tensors are views of the slot (no copy), and the slot is free again when they are all gone.
+~0.3 ms of CPU on each side on the 2-core development machine, most of it in the pipe's system
+calls (64 KB at a time). Both cost more than making the targets. So a worker process keeps one
+pool of slots in shared memory, which reaches the main process once, with the first batch that
+uses it. A batch is made in a free slot (``OnlineTargetsDataset`` makes its maps there) or copied
+into one when it is sent, and only its layout goes through the pipe (~1 KB); the main process's
+tensors view the slot (no copy), and the slot is free again when they are all gone. A batch
+larger than the pool's slots gets a new pool of larger slots.
 
-A batch goes as bytes through the pipe (every int64 array in the narrowest integer type that
-holds its values, ``bins``: uint8) when no slot is free (the main process holds on to many
-batches) or it is larger than a slot, and through torch's shared memory when it is large (images).
+This is how :class:`TargetsBatch` is pickled by ``multiprocessing``'s ``ForkingPickler`` (a
+DataLoader worker's queue) inside a worker, when it sends the batch. Everywhere else (``pickle``,
+``copy``, ``torch.save``, ``ForkingPickler`` in the main process) it is an ordinary dict of tensors.
+A batch goes as bytes through the pipe (an int64 array as uint8 or int16 when its values fit)
+when no slot is free (the main process holds on to that many batches, or to views of them), and
+torch's way when it is large (images, over ``PIPE_BYTES``) or holds a tensor numpy cannot (bfloat16).
 """
 
 from __future__ import annotations
@@ -19,8 +24,10 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import threading
 import uuid
 import weakref
+from multiprocessing.reduction import ForkingPickler
 from typing import Any, Mapping
 
 import numpy as np
@@ -32,60 +39,55 @@ __all__ = ["PIPE_BYTES", "TargetsBatch", "batch_from_wire", "batch_from_slot"]
 #: as bytes through its pipe; larger ones (images) through shared memory, torch's way.
 PIPE_BYTES = 4 << 20
 
-_SLOTS = 8  # per worker; a DataLoader has at most prefetch_factor * num_workers batches in flight
+#: Slots of a worker's pool: at most _SLOTS (each batch in flight, and each the main process holds,
+#: takes one; with none free a batch goes through the pipe) and at most _POOL_BYTES in all, but 3 at least.
+_SLOTS = 8
+_POOL_BYTES = 16 << 20
 _ALIGN = 64
 _HEADER = _ALIGN  # the slots' busy flags (uint8), then the slots
 
 
 class TargetsBatch(dict):
     """The dict :func:`~depthlabels.model.collate_targets` makes: tensors with a leading B axis,
-    lists for other values. Pickled in a DataLoader worker (which is how a batch leaves it), a small
-    batch goes through the worker's slot pool or pipe (see the module's docstring)."""
+    lists for other values. Sent from a DataLoader worker, a small batch goes through the worker's
+    slot pool (see the module's docstring); otherwise it pickles and copies as a plain dict does."""
 
-    def __init__(self, *args: Any, narrow: Mapping[str, np.ndarray] | None = None, slot: SlotBuffer | None = None,
-                 **kwargs: Any) -> None:
+    def __init__(self, *args: Any, slot: SlotBuffer | None = None, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.narrow = dict(narrow or {})  # int64 tensors' values in a narrower dtype, when known
-        self.slot = slot  # the worker's slot its tensors were made in, if any
+        self.slot = slot  # the worker's slot its maps were made in, if any
 
     def __reduce__(self):
-        wire = getattr(self, "wire", None)
-        if wire is not None and self._made_from != self._contents():  # changed since prepare()
-            if isinstance(wire, _SlotMessage):
-                wire.release()
-            wire = None
-        if wire is None:
-            wire = self.wire = self._wire()
-            self._made_from = self._contents()
-        if wire is False:
-            return (TargetsBatch, (dict(self),))
-        if isinstance(wire, _SlotMessage):
-            return wire.reduce()
-        return (batch_from_wire, (wire,))
+        return (TargetsBatch, (dict(self),))
 
-    def prepare(self) -> TargetsBatch:
-        """In a DataLoader worker: make what is sent now, in the worker's thread, rather than in the
-        queue's feeder thread (which pickles while holding the GIL the worker needs)."""
-        if torch.utils.data.get_worker_info() is not None:
-            wire = self._small() and _WorkerPool.get().put(self, self.slot)
-            self.wire, self._made_from = wire or self._wire(), self._contents()
-        return self
 
-    def _contents(self) -> list[tuple[str, int]]:
-        return [(k, id(v)) for k, v in self.items()]
+def _reduce_for_queue(batch: TargetsBatch):
+    """``ForkingPickler``'s reduction of a :class:`TargetsBatch`: in a DataLoader worker, a small
+    batch through a slot of the worker's pool, or as bytes through the pipe when no slot is free.
 
-    def _small(self) -> bool:
-        """Whether the batch goes through a slot or the pipe: CPU tensors without grad, PIPE_BYTES at most."""
-        tensors = [v for v in self.values() if isinstance(v, torch.Tensor)]
-        return sum(v.nbytes for v in tensors) <= PIPE_BYTES and not any(
-            v.device.type != "cpu" or v.requires_grad for v in tensors)
+    It runs in the queue's feeder thread when the batch is sent, so it sees the batch as it is
+    then (changed after ``collate_targets`` or not). Whatever it cannot send this way (a tensor
+    numpy cannot hold) goes torch's way: an exception here would lose the batch.
+    """
+    if torch.utils.data.get_worker_info() is not None and _small(batch):
+        try:
+            message = _WorkerPool.get().put(batch, batch.slot)
+            if message is not None:
+                return message.reduce()
+            return (batch_from_wire, ({k: (_to_wire(v) if isinstance(v, torch.Tensor) else v)
+                                       for k, v in batch.items()},))
+        except TypeError:  # a dtype numpy has no type for (bfloat16, ...)
+            pass
+    return (TargetsBatch, (dict(batch),))
 
-    def _wire(self) -> dict[str, Any] | bool:
-        """Numpy arrays (int64 ones narrowed) and other values, or False for torch's shared memory."""
-        if not self._small():
-            return False
-        return {k: (_Narrowed(self.narrow[k]) if k in self.narrow else _to_wire(v)) if isinstance(v, torch.Tensor)
-                else v for k, v in self.items()}
+
+ForkingPickler.register(TargetsBatch, _reduce_for_queue)
+
+
+def _small(batch: Mapping[str, Any]) -> bool:
+    """Whether a batch goes through a slot or the pipe: CPU tensors without grad, PIPE_BYTES at most."""
+    tensors = [v for v in batch.values() if isinstance(v, torch.Tensor)]
+    return sum(v.nbytes for v in tensors) <= PIPE_BYTES and not any(
+        v.device.type != "cpu" or v.requires_grad for v in tensors)
 
 
 class _Narrowed:
@@ -122,8 +124,9 @@ def batch_from_wire(arrays: dict[str, Any]) -> TargetsBatch:
 
 class _WorkerPool:
     """A worker process's slots in shared memory: a uint8 tensor of ``_HEADER`` busy flags (1 from
-    the moment a slot is taken until the main process lets go of its batch) and ``_SLOTS`` slots of
-    ``capacity`` bytes."""
+    the moment a slot is taken until the main process lets go of its batch) and ``slots`` slots of
+    ``capacity`` bytes. Slots are taken by the worker's thread (``__getitems__``) and its queue's
+    feeder thread (sending), under a lock."""
 
     _current: _WorkerPool | None = None  # of this process
     _ids = itertools.count()
@@ -132,9 +135,11 @@ class _WorkerPool:
         self.pid = os.getpid()
         self.id = (self.pid, uuid.uuid4().hex, next(self._ids))  # unique across pid reuse
         self.capacity = capacity
-        self.tensor = torch.zeros(_HEADER + _SLOTS * capacity, dtype=torch.uint8).share_memory_()
+        self.slots = max(3, min(_SLOTS, _POOL_BYTES // capacity))
+        self.tensor = torch.zeros(_HEADER + self.slots * capacity, dtype=torch.uint8).share_memory_()
         self.memory = self.tensor.numpy()
         self.sent = False  # set when the first message that uses the pool is pickled
+        self._lock = threading.Lock()
 
     @classmethod
     def get(cls) -> _WorkerPool:
@@ -146,18 +151,21 @@ class _WorkerPool:
 
     def reserve(self) -> SlotBuffer | None:
         """A free slot, taken (None: every slot is taken)."""
-        free = np.flatnonzero(self.memory[:_SLOTS] == 0)
-        if not free.size:
-            return None
-        slot = int(free[0])
-        self.memory[slot] = 1
+        with self._lock:
+            free = np.flatnonzero(self.memory[:self.slots] == 0)
+            if not free.size:
+                return None
+            slot = int(free[0])
+            self.memory[slot] = 1
         return SlotBuffer(self, slot)
 
     def put(self, batch: Mapping[str, Any], reserved: SlotBuffer | None = None) -> _SlotMessage | None:
-        """The message of ``batch`` in a slot: its tensors that already lie in ``reserved`` stay where
-        they are, the others are copied in. None when no slot is free (send it through the pipe)."""
+        """The message of ``batch`` in a slot: its tensors that already lie in ``reserved`` (a slot taken
+        for it and not sent yet) stay where they are, the others are copied in. None when no slot is
+        free (send it through the pipe)."""
         arrays = {k: v.numpy() for k, v in batch.items() if isinstance(v, torch.Tensor)}
-        buffer = reserved if reserved is not None and reserved.pool is self and reserved.room_for(arrays) else None
+        usable = reserved is not None and reserved.pool is self and not reserved.claimed
+        buffer = reserved if usable and reserved.room_for(arrays) else None
         if buffer is None:
             total = sum(_aligned(a.nbytes) for a in arrays.values())
             if total > self.capacity:  # a larger batch than the pool's first: a larger pool
@@ -178,6 +186,7 @@ class _WorkerPool:
                 layout.append((key, array.dtype.str, array.shape, start))
             else:
                 layout.append((key, None, value, None))
+        buffer.claimed = True  # a second batch made of the same tensors is copied into a slot of its own
         return _SlotMessage(buffer, layout)
 
 
@@ -186,7 +195,7 @@ class _EmptyPool(_WorkerPool):
 
     def __init__(self) -> None:
         self.pid = os.getpid()
-        self.capacity = 0
+        self.capacity = self.slots = 0
 
     def reserve(self) -> None:
         return None
@@ -217,6 +226,7 @@ class SlotBuffer:
         self._bytes = np.asarray(self._owner)  # what the arrays made here view
         self._address = self._bytes.__array_interface__["data"][0]
         self.used = 0
+        self.claimed = False  # a message holds the slot
 
     def empty(self, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
         """An uninitialised array in the slot (a plain ``np.empty`` one when the slot is full)."""
@@ -251,10 +261,6 @@ class _SlotMessage:
 
     def __init__(self, buffer: SlotBuffer, layout: list) -> None:
         self.buffer, self.layout = buffer, layout
-
-    def release(self) -> None:
-        """Not sent (the batch changed after it was put): the slot is freed with its arrays."""
-        self.buffer = None
 
     def reduce(self):
         # Pickled in the queue's feeder thread, in the order the batches are sent: the first
@@ -323,7 +329,7 @@ def _receive_pool(pool_id: tuple, tensor: torch.Tensor) -> None:
     for old in list(_RECEIVED):
         # a worker's earlier pool: its batches were all unpickled before this one (one pipe, in order)
         if old[0] == pid or not _alive(old[0]):
-            del _RECEIVED[old]
+            _RECEIVED.pop(old, None)  # another thread (pin_memory's) may have dropped it first
     _RECEIVED[pool_id] = (tensor, tensor.numpy())
 
 

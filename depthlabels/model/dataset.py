@@ -289,7 +289,9 @@ class _CollatedItems(SequenceABC):
 
     A sequence of item dicts, which is what torch's ``__getitems__`` returns, so any collate
     function works: each item is a dict of views into the batch's tensors, made when first asked
-    for. :func:`collate_targets` takes the stacked batch as it is and never makes them.
+    for. :func:`collate_targets` takes the stacked batch as it is and never makes them. In a
+    DataLoader worker the arrays may lie in a slot of the worker's shared-memory pool (``slot``),
+    which the batch is then sent from without a copy.
     """
 
     def __init__(self, arrays: dict[str, Any], slot: Any = None) -> None:
@@ -305,11 +307,6 @@ class _CollatedItems(SequenceABC):
             self._batch = {k: (torch.from_numpy(v.astype(np.int64, copy=False) if k in _WIDENED else v)
                                if isinstance(v, np.ndarray) else v) for k, v in self.arrays.items()}
         return self._batch
-
-    @property
-    def narrow(self) -> dict[str, np.ndarray]:
-        """The int64 arrays of :attr:`batch` in their narrower dtype (what a worker sends)."""
-        return {k: self.arrays[k] for k in _WIDENED if k in self.arrays and self.arrays[k].dtype != np.int64}
 
     def __len__(self) -> int:
         return len(self.arrays["token"])
@@ -333,11 +330,11 @@ def collate_targets(items: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     shared memory or the worker's pipe for it (``depthlabels/model/_transport.py``).
     """
     if isinstance(items, _CollatedItems):
-        return TargetsBatch(items.batch, narrow=items.narrow, slot=items.slot).prepare()
+        return TargetsBatch(items.batch, slot=items.slot)
     if not items:
         raise ConfigError("collate_targets: no items to collate")
     out = TargetsBatch()
     for key in items[0]:
         values = [item[key] for item in items]
         out[key] = torch.stack(values) if isinstance(values[0], torch.Tensor) else list(values)
-    return out.prepare()
+    return out

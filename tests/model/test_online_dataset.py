@@ -114,26 +114,51 @@ def test_set_epoch_reaches_persistent_workers(source):
         assert torch.equal(got, torch.stack([data[i]["lidar2img"] for i in range(len(data))])), epoch
 
 
-def test_a_batch_pickles_as_it_was():
-    """What a worker sends (pickled through its pipe): the same values and dtypes back, int64 arrays
-    narrowed on the way whatever their range; a batch of large tensors goes torch's shared-memory way."""
+def _send(batch):
+    """A batch through a worker's queue and back: what ForkingPickler makes of it, then unpickled."""
+    import pickle
+    from multiprocessing.reduction import ForkingPickler
+
+    return pickle.loads(ForkingPickler.dumps(batch))
+
+
+def _in_a_worker(monkeypatch):
+    from depthlabels.model import _transport
+
+    monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: object())
+    monkeypatch.setattr(_transport._WorkerPool, "_current", None)  # no pool yet
+    return _transport
+
+
+def test_a_batch_sent_through_the_pipe_arrives_as_it_was(monkeypatch):
+    """With no free slot, a worker sends a small batch as bytes through its pipe: the same values and
+    dtypes back, int64 arrays narrowed on the way whatever their range. A large batch goes torch's
+    shared-memory way, and outside a worker (pickle, copy, ForkingPickler) a batch is a plain dict."""
+    import copy
     import pickle
 
-    from depthlabels.model._transport import PIPE_BYTES, batch_from_wire
+    transport = _in_a_worker(monkeypatch)
 
+    class _Full:  # a pool with every slot held
+        def put(self, batch, reserved=None):
+            return None
+
+    monkeypatch.setattr(transport._WorkerPool, "get", classmethod(lambda cls: _Full()))
     for top in (16, 300, 70000):  # uint8, int16, no narrower type
         bins = torch.arange(2 * 6 * 4 * 5, dtype=torch.int64).reshape(2, 6, 4, 5) % (top + 1)
         batch = collate_targets([{"token": "a", "bins": bins[0], "fg": bins[0] > 3, "depth": bins[0].float()},
                                  {"token": "b", "bins": bins[1], "fg": bins[1] > 3, "depth": bins[1].float()}])
-        reduced = batch.__reduce__()
-        assert reduced[0] is batch_from_wire
-        back = pickle.loads(pickle.dumps(batch))
+        assert transport._reduce_for_queue(batch)[0] is transport.batch_from_wire
+        back = _send(batch)
         assert back["token"] == ["a", "b"] and set(back) == set(batch)
         for key in ("bins", "fg", "depth"):
             assert back[key].dtype == batch[key].dtype and torch.equal(back[key], batch[key]), (top, key)
-    big = collate_targets([{"token": "a", "images": torch.zeros(PIPE_BYTES // 4 + 1)}])
-    assert big.__reduce__()[0] is not batch_from_wire
-    assert torch.equal(pickle.loads(pickle.dumps(big))["images"], big["images"])
+    big = collate_targets([{"token": "a", "images": torch.zeros(transport.PIPE_BYTES // 4 + 1)}])
+    assert transport._reduce_for_queue(big)[0] is transport.TargetsBatch
+    assert torch.equal(_send(big)["images"], big["images"])
+    monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: None)  # the main process
+    for copied in (pickle.loads(pickle.dumps(batch)), copy.copy(batch), copy.deepcopy(batch), _send(batch)):
+        assert type(copied) is transport.TargetsBatch and torch.equal(copied["bins"], batch["bins"])
 
 
 def test_worker_batches_stay_intact_while_held_and_their_slots_come_back(source):
@@ -166,28 +191,43 @@ def test_worker_batches_stay_intact_while_held_and_their_slots_come_back(source)
     assert not any(memory[:_transport._SLOTS].any() for memory in pools)  # all let go: every slot free
 
 
-def test_a_worker_batch_changed_after_collate_is_sent_as_changed(monkeypatch):
-    """In a worker, collate_targets copies a small batch into a slot at once; a collate function that
-    wraps it and then changes the batch gets the changed batch sent (the slot given back), not the copy."""
+def test_a_worker_batch_is_sent_as_it_is_when_sent(source, monkeypatch):
+    """A collate function that wraps collate_targets may change the batch (add or replace a key, change a
+    tensor in place, collate the same items twice, copy or pickle it): what the worker sends is the batch
+    as it is when its queue pickles it, through a slot of its own; a tensor numpy has no type for
+    goes torch's way. (The queue pickles in its feeder thread, when the batch is sent.)"""
+    import copy
     import pickle
 
-    from depthlabels.model import _transport
+    transport = _in_a_worker(monkeypatch)
+    online = OnlineTargets(CONFIG, POLICY, BEVAugConfig.preset("bevdet"), seed=6)
+    data = OnlineTargetsDataset(source, online, images=False)
+    first = collate_targets(data.__getitems__([0, 1]))  # no pool yet: made in plain memory
+    first["depth"].zero_()
+    first["extra"] = torch.ones(3)
+    back = _send(first)  # makes the pool, copied in
+    assert not back["depth"].any() and torch.equal(back["extra"], torch.ones(3))
+    pool = transport._WorkerPool._current
+    items = data.__getitems__([2, 3])  # made in a slot
+    one, two = collate_targets(items), collate_targets(items)  # the same tensors, twice
+    one["bins"].clamp_(max=5)  # in place, in the slot: both see it
+    expect = one["bins"].clone()
+    for kept in (pickle.loads(pickle.dumps(one)), copy.copy(one), copy.deepcopy(one)):  # plain, in a worker too
+        assert type(kept) is transport.TargetsBatch and torch.equal(kept["bins"], expect)
+    got_one, got_two = _send(one), _send(two)
+    assert torch.equal(got_one["bins"], expect) and torch.equal(got_two["bins"], expect)
+    assert got_one["bins"].numpy().__array_interface__["data"][0] != got_two["bins"].numpy().__array_interface__["data"][0]
+    taken = int(pool.memory[:pool.slots].sum())
+    del got_one
+    import gc
 
-    monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: object())  # as in a worker
-    monkeypatch.setattr(_transport._WorkerPool, "_current", None)
-    items = [{"token": t, "bins": torch.full((6, 4, 5), k), "depth": torch.rand(6, 4, 5)} for k, t in enumerate("ab")]
-    plain = collate_targets(items)
-    assert isinstance(plain.wire, _transport._SlotMessage)  # through a slot
-    back = pickle.loads(pickle.dumps(plain))
-    assert all(torch.equal(back[k], plain[k]) for k in ("bins", "depth")) and back["token"] == ["a", "b"]
-    changed = collate_targets(items)
-    pool = _transport._WorkerPool._current
-    assert pool.memory[:_transport._SLOTS].sum() == 2  # both batches' slots taken
-    changed["extra"] = torch.ones(3)
-    changed["depth"] = changed["depth"] * 2
-    back = pickle.loads(pickle.dumps(changed))
-    assert torch.equal(back["extra"], torch.ones(3)) and torch.equal(back["depth"], changed["depth"])
-    assert pool.memory[:_transport._SLOTS].sum() == 1  # the changed batch's slot was given back
+    gc.collect()
+    assert int(pool.memory[:pool.slots].sum()) == taken - 1  # each its own slot: one let go, one held
+    assert torch.equal(got_two["bins"], expect)
+    bf16 = collate_targets(data.__getitems__([4]))
+    bf16["weight"] = torch.ones(2, dtype=torch.bfloat16)  # numpy has no bfloat16
+    assert transport._reduce_for_queue(bf16)[0] is transport.TargetsBatch
+    assert torch.equal(_send(bf16)["weight"], bf16["weight"])
 
 
 def test_a_worker_makes_its_batch_in_the_slot_it_sends_and_frees_what_it_does_not_send(source, monkeypatch):
@@ -195,30 +235,30 @@ def test_a_worker_makes_its_batch_in_the_slot_it_sends_and_frees_what_it_does_no
     with no copy; a slot whose batch is dropped unsent (another collate function) is free again."""
     import gc
 
-    from depthlabels.model import _transport
-
-    monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: object())  # as in a worker
-    monkeypatch.setattr(_transport._WorkerPool, "_current", None)
+    transport = _in_a_worker(monkeypatch)
     online = OnlineTargets(CONFIG, POLICY, BEVAugConfig.preset("bevdet"), seed=2)
     data = OnlineTargetsDataset(source, online, images=False)
-    first = collate_targets(data.__getitems__([0, 1, 2]))  # the first batch makes the pool, copied in
-    pool = _transport._WorkerPool._current
-    assert isinstance(first.wire, _transport._SlotMessage) and pool.memory[:_transport._SLOTS].sum() == 1
+    _send(collate_targets(data.__getitems__([0, 1, 2])))  # the first batch makes the pool, copied in
+    pool = transport._WorkerPool._current
     items = data.__getitems__([3, 4, 5])
-    assert items.slot is not None and pool.memory[:_transport._SLOTS].sum() == 2
+    assert items.slot is not None and items.slot.pool is pool
     made, slot = items.slot.used, items.slot.slot
     batch = collate_targets(items)
-    assert batch.wire.buffer is items.slot and items.slot.used == made  # sent from where it was made
     for key, tensor in batch.items():
         if isinstance(tensor, torch.Tensor):
             assert items.slot.offset_of(tensor.numpy()) is not None, key
+    reduced = transport._reduce_for_queue(batch)
+    assert reduced[0] is transport.batch_from_slot and reduced[1][3] == slot and items.slot.used == made  # no copy
     expect = collate_targets([OnlineTargetsDataset(source, online, images=False)[i] for i in (3, 4, 5)])
+    got = reduced[0](*reduced[1])
     for key in ("bins", "fg", "depth", "lidar2img", "bev"):
-        assert batch[key].dtype == expect[key].dtype and torch.equal(batch[key], expect[key]), key
-    assert pool.memory[slot] == 1
-    del items, batch, tensor
+        assert got[key].dtype == expect[key].dtype and torch.equal(got[key], expect[key]), key
+    unsent = data.__getitems__([6, 7])
+    other = unsent.slot.slot
+    assert pool.memory[other] == 1
+    del unsent
     gc.collect()
-    assert pool.memory[slot] == 0  # dropped unsent: its slot is free again
+    assert pool.memory[other] == 0  # dropped unsent: its slot is free again
 
 
 _FRESH = """
