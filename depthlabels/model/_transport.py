@@ -17,6 +17,13 @@ DataLoader worker's queue) inside a worker, when it sends the batch. Everywhere 
 A batch goes as bytes through the pipe (an int64 array as uint8 or int16 when its values fit)
 when no slot is free (the main process holds on to that many batches, or to views of them), and
 torch's way when it is large (images, over ``PIPE_BYTES``) or holds a tensor numpy cannot (bfloat16).
+
+Limits. The main process keeps a worker's pool mapped until a newer pool arrives from that worker
+or any pool arrives after the worker is gone, so the last loader's pools (a few MB) stay mapped
+until the next loader's arrive. The busy flags are plain byte stores: the worker's writes reach
+the main process before the pipe message that names them (a system call orders them), and the
+main process frees a slot after its last read of it, which x86 keeps in order; weakly ordered
+CPUs are not proven safe.
 """
 
 from __future__ import annotations
