@@ -13,8 +13,8 @@
 
 Randomness is explicit: every draw takes a random stream (anything with ``uniform(a, b)`` and
 ``choice(seq)``: ``random.Random``, numpy's ``Generator`` or ``RandomState``), and :func:`sample_rng`
-gives each (seed, epoch, sample) its own (a counter-based :class:`SampleStream`), so an augmentation is the same whichever worker process
-draws it.
+gives each (seed, epoch, sample) its own (a counter-based :class:`SampleStream`), so an
+augmentation is the same whichever worker process draws it.
 """
 
 from __future__ import annotations

@@ -31,7 +31,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
-import math
 import weakref
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence

@@ -227,10 +227,7 @@ class SlotBuffer:
 
     def __init__(self, pool: _WorkerPool, slot: int) -> None:
         self.pool, self.slot = pool, slot
-        start = _HEADER + slot * pool.capacity
-        self._owner = _SlotOwner(pool.memory[start:start + pool.capacity])
-        self._release = weakref.finalize(self._owner, _free_slot, pool.memory, slot)
-        self._bytes = np.asarray(self._owner)  # what the arrays made here view
+        self._bytes, self._release = _slot_bytes(pool.memory, slot, pool.capacity)  # what arrays made here view
         self._address = self._bytes.__array_interface__["data"][0]
         self.used = 0
         self.claimed = False  # a message holds the slot
@@ -304,10 +301,7 @@ def batch_from_slot(pool_id: tuple, tensor: torch.Tensor | None, capacity: int, 
         raise RuntimeError(f"depthlabels: a DataLoader worker (pid {pool_id[0]}) sent a batch through a "
                            "shared-memory pool this process has not received; batches of a worker must be "
                            "unpickled in the process that started it, in the order they were sent")
-    base = _HEADER + slot * capacity
-    owner = _SlotOwner(memory[base:base + capacity])
-    weakref.finalize(owner, _free_slot, memory, slot)
-    held = np.asarray(owner)  # every tensor below views it, and keeps ``owner`` alive
+    held, _ = _slot_bytes(memory, slot, capacity)  # every tensor below views it
     out = TargetsBatch()
     for key, dtype, shape, start in layout:
         if dtype is None:
@@ -315,6 +309,15 @@ def batch_from_slot(pool_id: tuple, tensor: torch.Tensor | None, capacity: int, 
         else:
             out[key] = torch.from_numpy(np.ndarray(shape, np.dtype(dtype), held, start))
     return out
+
+
+def _slot_bytes(memory: np.ndarray, slot: int, capacity: int) -> tuple[np.ndarray, weakref.finalize]:
+    """Slot ``slot``'s bytes of a pool's ``memory``, as a uint8 array whose views free the slot
+    (reset its busy flag) when the last of them is gone; and that finalizer."""
+    start = _HEADER + slot * capacity
+    owner = _SlotOwner(memory[start:start + capacity])
+    release = weakref.finalize(owner, _free_slot, memory, slot)
+    return np.asarray(owner), release  # the array and its views keep ``owner`` alive
 
 
 class _SlotOwner:

@@ -11,8 +11,8 @@ so the targets' grid and the images agree.
 
 from __future__ import annotations
 
-from pathlib import Path
 from collections.abc import Sequence as SequenceABC
+from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
