@@ -32,6 +32,7 @@ import dataclasses
 import functools
 import logging
 import weakref
+from collections.abc import Sequence as SequenceABC
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -177,8 +178,6 @@ def _augment_batch(augmentations: Sequence[Augmentation], src_cams: np.ndarray, 
     ``box_start[b]:box_start[b + 1]``. A sample without BEV augmentation keeps its boxes and gets
     ``A4 @ lidar2img`` only.
     """
-    from ._kernels.online import augment_kernel  # numba, imported on first use
-
     count, cams = src_cams.shape[:2]
     rows: list[tuple[float, ...]] = []
     frame_of: list[int] = []
@@ -195,12 +194,20 @@ def _augment_batch(augmentations: Sequence[Augmentation], src_cams: np.ndarray, 
             rows += [_frame_row(f) for f in frames]
     transforms = np.array([(t.rotate_deg, t.scale, t.flip_dx, t.flip_dy) for t in (a.bev for a in augmentations)],
                           np.float64).reshape(count, 4)
+    return _augment_rows(np.array(rows, np.float64).reshape(-1, 7), np.array(frame_of, np.int64).reshape(count, cams),
+                         transforms, src_cams, boxes, box_start)
+
+
+def _augment_rows(rows: np.ndarray, frame_of: np.ndarray, transforms: np.ndarray, src_cams: np.ndarray,
+                  boxes: np.ndarray, box_start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_augment_batch` of augmentations given as the kernel's arrays: frame rows (F, 7)
+    (``_frame_row``), ``frame_of`` (B, M) int64, BEV ``transforms`` (B, 4) float64."""
+    from ._kernels.online import augment_kernel  # numba, imported on first use
+
     cams_out = np.empty_like(src_cams)
     boxes_out = np.empty_like(boxes)
-    bev_out = np.empty((count, 3, 3))
-    augment_kernel(src_cams, np.array(rows, np.float64).reshape(-1, 7),
-                   np.array(frame_of, np.int64).reshape(count, cams), transforms, box_start, boxes,
-                   cams_out, boxes_out, bev_out)
+    bev_out = np.empty((src_cams.shape[0], 3, 3))
+    augment_kernel(src_cams, rows, frame_of, transforms, box_start, boxes, cams_out, boxes_out, bev_out)
     return cams_out, boxes_out, bev_out
 
 
@@ -211,6 +218,38 @@ def _frame_row(frame: CameraFrame | None) -> tuple[float, ...]:
     crop, size = frame.crop, frame.size
     return (frame.resize, float(crop[0]), float(crop[1]), 1.0 if frame.flip else 0.0, frame.rotate_deg,
             float(size[1]), float(size[0]))
+
+
+class _DrawnAugmentations(SequenceABC):
+    """A batch's :class:`Augmentation` objects, made when first asked for.
+
+    The batch's kernel drew their parameters (``_kernels.online.draw_kernel``: the same numbers as
+    :meth:`OnlineTargets.augmentation`); the objects are drawn again in Python only for a caller
+    that reads them (image warps, LiDAR points), which a batch of targets alone never does.
+    """
+
+    def __init__(self, online: OnlineTargets, sizes: Sequence[tuple[tuple[int, int], ...]], indices: Sequence[int],
+                 epoch: int) -> None:
+        self._online, self._sizes, self._indices, self._epoch = online, sizes, indices, epoch
+        self._made: tuple[Augmentation, ...] | None = None
+
+    def _all(self) -> tuple[Augmentation, ...]:
+        if self._made is None:
+            self._made = tuple(self._online._draw(s, i, self._epoch)
+                               for s, i in zip(self._sizes, self._indices))
+        return self._made
+
+    def __len__(self) -> int:
+        return len(self._indices)
+
+    def __getitem__(self, index):
+        return self._all()[index]
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, SequenceABC) and tuple(self) == tuple(other)
+
+    def __repr__(self) -> str:
+        return repr(self._all())
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -397,6 +436,7 @@ class OnlineTargets:
         self.seed = int(seed)
         self.train = bool(train)
         self._arrays: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+        self._policy: tuple[np.ndarray, np.ndarray] | None = None  # draw_kernel's parameters, made on first use
 
     def __getstate__(self) -> dict[str, Any]:  # to worker processes: without the per-sample cache
         state = dict(self.__dict__)
@@ -406,6 +446,7 @@ class OnlineTargets:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._arrays = weakref.WeakKeyDictionary()
+        self.__dict__.setdefault("_policy", None)
 
     def _sample_arrays(self, sample: Any) -> _SampleArrays:
         try:
@@ -436,6 +477,32 @@ class OnlineTargets:
         bev = self.bev_aug.sample(rng, train=True) if (self.bev_aug is not None and self.train) else _IDENTITY
         return Augmentation(tuple(frames), bev)
 
+    def _draw_in_kernel(self, arrays: Sequence[_SampleArrays], indices: Sequence[int],
+                        epoch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The batch's augmentations as ``augment_kernel``'s arrays (frame rows, ``frame_of``, BEV
+        transforms), drawn by ``draw_kernel``: the numbers :meth:`_draw` gives, for train mode with
+        an image policy. None where :meth:`_draw` must run instead (other modes; an index, epoch or
+        seed ``sample_rng`` refuses; a resize that leaves no pixels), which also raises its errors."""
+        if not self.train or self.image_aug is None or not indices:
+            return None
+        if not (0 <= self.seed < 2**64 and 0 <= epoch < 2**32 and 0 <= min(indices) and max(indices) < 2**32):
+            return None
+        from ._kernels.online import draw_kernel  # numba, imported on first use
+
+        if self._policy is None:
+            self._policy = _policy_arrays(self.image_aug, self.bev_aug)
+        count, cams = len(arrays), arrays[0].lidar2img.shape[0]
+        rows = np.empty((count * cams, 7))
+        frame_of = np.empty((count, cams), np.int64)
+        transforms = np.empty((count, 4))
+        ok = np.empty(count, np.bool_)
+        used = draw_kernel(np.uint64(self.seed), np.uint64(epoch), np.array(indices, np.uint64),
+                           np.array([a.image_sizes for a in arrays], np.int64).reshape(count, cams, 2),
+                           *self._policy, rows, frame_of, transforms, ok)
+        if not ok.all():
+            return None
+        return rows[:used], frame_of, transforms
+
     def __call__(self, sample: Any, index: int, epoch: int = 0, points: np.ndarray | None = None) -> AugmentedSample:
         """The augmented sample ``index`` (a :class:`~depthlabels.data.SampleInfo`) with its targets.
 
@@ -456,11 +523,12 @@ class OnlineTargets:
         """
         return self.batch([sample], [index], epoch, None if points is None else [points])[0]
 
-    def load_kernels(self) -> None:
+    def load_kernels(self, bins_dtype: Any = None) -> None:
         """Load (compile, or read from numba's cache) the kernels :meth:`batch` calls, now.
 
         Call it before starting worker processes by fork (``OnlineTargetsDataset`` does): they then
         inherit the loaded kernels instead of each loading them (~1-2 s) on its first batch.
+        ``bins_dtype``: the one :meth:`batch` will be asked for (default the config's).
         """
         src = np.zeros((1, 1, 4, 4))
         src[0, 0] = np.eye(4)
@@ -468,10 +536,18 @@ class OnlineTargets:
         lidar2img, boxes, _ = _augment_batch([Augmentation((CameraFrame.identity((16, 16)),))], src,
                                              np.zeros((0, 7)), box_start)
         if self.config.rule != "devkit":
-            _object_targets(boxes, box_start, np.zeros(0, np.bool_), lidar2img, (16, 16), self.config)
+            _object_targets(boxes, box_start, np.zeros(0, np.bool_), lidar2img, (16, 16), self.config,
+                            bins_dtype=bins_dtype)
+        if self.train and self.image_aug is not None:
+            from ._kernels.online import draw_kernel
+
+            image, bev = _policy_arrays(self.image_aug, self.bev_aug)
+            draw_kernel(np.uint64(0), np.uint64(0), np.zeros(1, np.uint64), np.full((1, 1, 2), 16, np.int64), image,
+                        bev, np.empty((1, 7)), np.empty((1, 1), np.int64), np.empty((1, 4)), np.empty(1, np.bool_))
 
     def batch(self, samples: Sequence[Any], indices: Sequence[int], epoch: int = 0,
-              points: Sequence[Any] | None = None, *, empty: Callable[..., np.ndarray] = np.empty) -> AugmentedBatch:
+              points: Sequence[Any] | None = None, *, empty: Callable[..., np.ndarray] = np.empty,
+              bins_dtype: Any = None) -> AugmentedBatch:
         """Samples ``indices`` (their ``samples``) augmented, with their targets, made together.
 
         Sample b's augmentation is drawn from (seed, epoch, ``indices[b]``) and its targets made by
@@ -491,6 +567,9 @@ class OnlineTargets:
             ``empty(shape, dtype)`` → an uninitialised array, for the (B, M, H_out, W_out) float32
             depth maps of the fused kernel (rules exact / corners / crossdtr): a DataLoader worker
             makes them in the shared memory its batch leaves through. Default ``np.empty``.
+        bins_dtype : numpy integer dtype, optional
+            The dtype of ``bins`` (default ``config.bins_dtype``); torch's int64 for a training
+            batch saves widening the bins afterwards. ``empty`` makes them too.
         """
         samples, indices = list(samples), [int(i) for i in indices]
         if not samples or len(samples) != len(indices):
@@ -499,15 +578,22 @@ class OnlineTargets:
         if self.needs_points and (points is None or len(points) != len(samples)):
             raise ConfigError(f"OnlineTargets: targets {self.targets} need the sample's LiDAR points (points=)")
         arrays = [self._sample_arrays(s) for s in samples]
-        augs = [self._draw(a.image_sizes, i, epoch) for a, i in zip(arrays, indices)]
-        size = _output_size(samples, augs)
         cams = {a.lidar2img.shape[0] for a in arrays}
         if len(cams) > 1:
             raise DatasetError(f"samples {[s.token for s in samples]}: different numbers of cameras {sorted(cams)} "
                                "in one batch")
         box_start = np.cumsum([0] + [a.boxes.shape[0] for a in arrays], dtype=np.int64)
         boxes = np.concatenate([a.boxes for a in arrays])
-        lidar2img, boxes, bev = _augment_batch(augs, np.stack([a.lidar2img for a in arrays]), boxes, box_start)
+        src_cams = np.stack([a.lidar2img for a in arrays])
+        drawn = self._draw_in_kernel(arrays, indices, epoch)
+        if drawn is not None:  # train mode with an image policy: the draws too in a kernel
+            augs: Sequence[Augmentation] = _DrawnAugmentations(self, [a.image_sizes for a in arrays], indices, epoch)
+            size = self.image_aug.final_dim
+            lidar2img, boxes, bev = _augment_rows(*drawn, src_cams, boxes, box_start)
+        else:
+            augs = tuple(self._draw(a.image_sizes, i, epoch) for a, i in zip(arrays, indices))
+            size = _output_size(samples, augs)
+            lidar2img, boxes, bev = _augment_batch(augs, src_cams, boxes, box_start)
 
         config = self.config
         if config.rule == "devkit":  # shapely: object_depth_targets' composed path, one sample at a time
@@ -515,12 +601,14 @@ class OnlineTargets:
                                                labels=a.names, num_points=a.num_points, visibility=a.visibility)
                           for b, a in enumerate(arrays)]
             depth, bins, owner = (np.stack([getattr(t, k) for t in per_sample]) for k in ("depth", "bins", "owner"))
+            if bins_dtype is not None:
+                bins = bins.astype(bins_dtype, copy=False)
             uv, valid, box_depth = (np.concatenate([getattr(t, k).ravel() for t in per_sample])
                                     for k in ("boxes2d", "valid", "box_depth"))
         else:
             keep = np.concatenate([a.keep for a in arrays])
             uv, valid, box_depth, depth, owner, bins = _object_targets(boxes, box_start, keep, lidar2img, size, config,
-                                                                       empty)
+                                                                       empty, bins_dtype)
         out_shape = config.output_shape(size)
         maps = depth.shape
         lidar = obj_lidar = None
@@ -533,7 +621,7 @@ class OnlineTargets:
                                                  depth[b], owner[b], size, out_shape,
                                                  None if lidar is None else lidar[b],
                                                  None if obj_lidar is None else obj_lidar[b]))
-        return AugmentedBatch(tuple(s.token for s in samples), tuple(augs), lidar2img, boxes, box_start, size,
+        return AugmentedBatch(tuple(s.token for s in samples), augs, lidar2img, boxes, box_start, size,
                               depth, bins, owner, config, lidar, obj_lidar, uv, valid, box_depth, tuple(moved), bev)
 
     def _lidar_targets(self, sample: Any, aug: Augmentation, points: Any, lidar2img: np.ndarray, boxes: np.ndarray,
@@ -568,12 +656,13 @@ class OnlineTargets:
 
 def _object_targets(boxes: np.ndarray, box_start: np.ndarray, keep: np.ndarray, lidar2img: np.ndarray,
                     size: tuple[int, int], config: DepthConfig,
-                    empty: Callable[..., np.ndarray] = np.empty) -> tuple[np.ndarray, ...]:
+                    empty: Callable[..., np.ndarray] = np.empty, bins_dtype: Any = None) -> tuple[np.ndarray, ...]:
     """A batch's object targets in one kernel call (rules exact / corners / crossdtr): each sample's
     are ``object_depth_targets``' fused path on its rows of ``boxes`` / ``keep`` and its ``lidar2img``.
 
     Returns (uv, valid, box_depth) flat (sample b's block from ``M · box_start[b]``, read as
-    (M, N_b, 4) / (M, N_b)) and the (B, M, H_out, W_out) depth, owner and bins.
+    (M, N_b, 4) / (M, N_b)) and the (B, M, H_out, W_out) depth, owner and bins (``bins_dtype``, default the
+    config's); ``empty`` makes the depth maps, and the bins when ``bins_dtype`` is given.
     """
     from ._kernels.constants import MODE_CODE, PIXEL_CODE, RULE_CODE
     from ._kernels.online import batch_targets_kernel  # numba, imported on first use
@@ -583,13 +672,25 @@ def _object_targets(boxes: np.ndarray, box_start: np.ndarray, keep: np.ndarray, 
     total = int(box_start[-1])
     out_h, out_w, cell_h, cell_w = config.output_shape(size)
     maps = (count, cams, out_h, out_w)
-    depth, owner, bins = empty(maps, np.float32), np.empty(maps, np.int32), np.empty(maps, config.bins_dtype)
+    depth, owner = empty(maps, np.float32), np.empty(maps, np.int32)
+    bins = np.empty(maps, config.bins_dtype) if bins_dtype is None else empty(maps, bins_dtype)
     uv, valid, box_depth = np.empty(cams * total * 4), np.empty(cams * total, np.bool_), np.empty(cams * total)
     batch_targets_kernel(boxes, box_start, keep, lidar2img, float(size[1]), float(size[0]), RULE_CODE[config.rule],
                          config.z_near, config.depth_filter, config.depth_min, config.depth_max,
                          PIXEL_CODE[config.pixel], float(cell_h), float(cell_w), MODE_CODE[config.mode],
                          _discretize_constants(config), config.num_bins, uv, valid, box_depth, depth, owner, bins)
     return uv, valid, box_depth, depth, owner, bins
+
+
+def _policy_arrays(image_aug: ImageAugConfig, bev_aug: BEVAugConfig | None) -> tuple[np.ndarray, np.ndarray]:
+    """``_kernels.online.draw_kernel``'s (11,) image and (7,) BEV parameter arrays of two policies."""
+    image = np.array([*image_aug.final_dim, *image_aug.resize_lim, *image_aug.bot_pct_lim, *image_aug.rot_lim,
+                      image_aug.rand_flip, image_aug.resize_mode == "offset", image_aug.per_camera], np.float64)
+    if bev_aug is None:
+        bev = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    else:
+        bev = np.array([*bev_aug.rot_lim, *bev_aug.scale_lim, bev_aug.flip_dx_ratio, bev_aug.flip_dy_ratio, 1.0])
+    return image, bev
 
 
 def _output_size(samples: Sequence[Any], augs: Sequence[Augmentation]) -> tuple[int, int]:

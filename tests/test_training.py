@@ -420,3 +420,67 @@ def test_the_kernel_makes_the_frames_matrices_bit_for_bit():
         bev_matrix(np.array([bev.rotate_deg, bev.scale, bev.flip_dx, bev.flip_dy], np.float64), out)
         np.testing.assert_array_equal(out, bev.matrix, err_msg=str(bev))
     assert seen_flip > 50 and seen_rotation > 50
+
+
+@pytest.mark.parametrize("policy", ["petr", "bevdet", "streampetr", "per-camera-cut"])
+@pytest.mark.parametrize("bev_policy", [None, "bevdet", "petr"])
+def test_the_kernel_draws_the_policies_numbers_bit_for_bit(policy, bev_policy):
+    """draw_kernel (the batch path's draws) gives each sample the frames' and BEV transform's
+    parameters that the Python policies draw from sample_rng(seed, index, epoch): equal rows, over
+    seeds, epochs and indices at the ends of their ranges and cameras of two source sizes."""
+    from depthlabels._kernels.online import draw_kernel
+    from depthlabels.training import _frame_row, _policy_arrays
+
+    image_aug = POLICY if policy == "per-camera-cut" else ImageAugConfig.preset(policy)
+    bev_aug = None if bev_policy is None else BEVAugConfig.preset(bev_policy)
+    sizes = [((900, 1600),) * 5 + ((600, 1200),), ((1200, 1920),) * 6]
+    image, bev = _policy_arrays(image_aug, bev_aug)
+    flips = moved = 0
+    for seed in (0, 7, 2**64 - 1):
+        online = OnlineTargets(image_aug=image_aug, bev_aug=bev_aug, seed=seed)
+        for epoch in (0, 5, 2**32 - 1):
+            indices = [0, 1, 2**32 - 1] + [int(i) for i in np.random.default_rng(seed % 97 + epoch % 89).integers(
+                0, 2**32, 9)]
+            count = len(indices)
+            size_of = [sizes[b % 2] for b in range(count)]
+            rows, frame_of = np.empty((count * 6, 7)), np.empty((count, 6), np.int64)
+            transforms, ok = np.empty((count, 4)), np.empty(count, np.bool_)
+            used = draw_kernel(np.uint64(seed), np.uint64(epoch), np.array(indices, np.uint64),
+                               np.array(size_of, np.int64), image, bev, rows, frame_of, transforms, ok)
+            assert ok.all() and used == (count * 6 if image_aug.per_camera else count)
+            for b, index in enumerate(indices):
+                aug = online._draw(size_of[b], index, epoch)
+                np.testing.assert_array_equal(rows[frame_of[b]], [_frame_row(f) for f in aug.frames],
+                                              err_msg=f"seed {seed} epoch {epoch} index {index}")
+                t = aug.bev
+                np.testing.assert_array_equal(transforms[b], [t.rotate_deg, t.scale, t.flip_dx, t.flip_dy])
+                flips += sum(f.flip for f in aug.frames)
+                moved += t != BEVTransform()
+    assert flips > 20 and (moved > 20 or bev_aug is None)
+
+
+def test_a_batch_drawn_in_the_kernel_equals_one_drawn_in_python(lidar_source, monkeypatch):
+    """The batch path with its draws in draw_kernel and the one with Python's draws give the same
+    bits, and its augmentations (made when asked for) are the Python ones; int64 bins are the
+    config's bins widened; a resize that leaves no pixels and an index sample_rng refuses still
+    raise, from the Python draw."""
+    source, _ = lidar_source
+    config = dl.DepthConfig(stride=8)
+    online = OnlineTargets(config, POLICY, BEVAugConfig.preset("bevdet"), seed=5)
+    samples, order = list(source.samples), list(range(len(source)))[::-1]
+    fast = online.batch([samples[i] for i in order], order, epoch=3, bins_dtype=np.int64)
+    with monkeypatch.context() as m:
+        m.setattr(OnlineTargets, "_draw_in_kernel", lambda *a: None)
+        slow = online.batch([samples[i] for i in order], order, epoch=3)
+    assert type(fast.augmentations).__name__ == "_DrawnAugmentations" and isinstance(slow.augmentations, tuple)
+    assert fast.augmentations == slow.augmentations and list(fast.augmentations) == list(slow.augmentations)
+    for name in ("lidar2img", "boxes", "bev", "depth", "owner"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+    assert fast.bins.dtype == np.int64 and slow.bins.dtype == config.bins_dtype
+    np.testing.assert_array_equal(fast.bins, slow.bins.astype(np.int64))
+    assert fast.fg.sum() > 50
+    empty = OnlineTargets(config, ImageAugConfig(final_dim=(4, 4), resize_lim=(1e-6, 1e-6)))
+    with pytest.raises(dl.ConfigError, match="leaves no pixels"):
+        empty.batch(samples[:2], [0, 1])
+    with pytest.raises(dl.ConfigError, match="index < 2\\*\\*32"):
+        online.batch(samples[:1], [2**32])

@@ -1,5 +1,8 @@
 """numba kernels of the online targets (``training.OnlineTargets``): a batch of augmented samples in two calls.
 
+``draw_kernel`` draws every sample's augmentation parameters (``augment.ImageAugConfig`` /
+``BEVAugConfig`` train mode on ``augment.sample_rng``'s SplitMix64 stream: the same draws, in the
+same order, with the same arithmetic, so the same bits as the Python policies give),
 ``augment_kernel`` moves every sample of a batch to its augmented frame — each camera's
 ``lidar2img`` through its image matrix and the BEV transform, the GT boxes through the BEV
 transform, the matrices made from the frames' parameters with the arithmetic of
@@ -20,7 +23,91 @@ import numpy as np
 from .jit import kernel
 from .targets import targets_kernel
 
-__all__ = ["augment_kernel", "batch_targets_kernel", "bev_matrix", "image_matrix"]
+__all__ = ["augment_kernel", "batch_targets_kernel", "bev_matrix", "draw_kernel", "image_matrix"]
+
+_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_TO_UNIT = 1.0 / 9007199254740992.0  # 2⁻⁵³
+
+# Image policy parameters (``draw_kernel``'s ``image``), ``augment.ImageAugConfig``'s fields in order.
+IMAGE_FH, IMAGE_FW, RESIZE_LO, RESIZE_HI, BOT_LO, BOT_HI, ROT_LO, ROT_HI, RAND_FLIP, OFFSET, PER_CAMERA = range(11)
+# BEV policy parameters (``draw_kernel``'s ``bev``): ``augment.BEVAugConfig``'s, then 1.0 when there is one.
+BEV_ROT_LO, BEV_ROT_HI, SCALE_LO, SCALE_HI, FLIP_DX, FLIP_DY, BEV_ON = range(7)
+
+
+@kernel(inline="always")
+def _mix64(z):
+    """SplitMix64's output function (``augment._mix64``) on a uint64, wrapping as it does."""
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+@kernel(inline="always")
+def _next_unit(state):
+    """Draw ``SampleStream.random()`` from ``state`` (a (1,) uint64 array, advanced): [0, 1)."""
+    state[0] += _GAMMA
+    return float(_mix64(state[0]) >> np.uint64(11)) * _TO_UNIT
+
+
+@kernel()
+def draw_kernel(seed, epoch, indices, sizes, image, bev, frames_out, frame_of_out, transforms_out, ok_out):
+    """Each sample's ``OnlineTargets._draw`` in train mode with an image policy, as kernel arrays.
+
+    seed, epoch : uint64 (``augment.sample_rng``'s, in range); indices (B,) uint64 < 2³²; sizes
+    (B, M, 2) int64 source (H, W) of each camera; image (11,) / bev (7,) float64 policy
+    parameters (the constants above). Out: frames_out (B·M, 7) float64 rows of ``image_matrix``
+    (only the first of a sample's rows when one draw serves all its cameras), frame_of_out (B, M)
+    int64, transforms_out (B, 4) float64 rows of ``bev_matrix``, ok_out (B,) bool: False where a
+    resize leaves no pixels (``ImageAugConfig.sample`` raises there; the caller redraws in Python
+    for the error).
+
+    The draws per camera: resize, bottom cut, crop x, flip (only with ``rand_flip``), rotation;
+    then per sample: BEV rotation, scale, flip x, flip y (``ImageAugConfig.sample``,
+    ``BEVAugConfig.sample``). Python's ``a + (b - a) * random()`` and ``int()`` (truncation) are
+    the same IEEE operations here, so the rows equal ``training._frame_row`` of the Python frames.
+    """
+    n_samples, n_cams = sizes.shape[0], sizes.shape[1]
+    fh, fw = image[IMAGE_FH], image[IMAGE_FW]
+    state = np.empty(1, np.uint64)
+    base = _mix64(seed)
+    row = 0
+    for b in range(n_samples):
+        state[0] = _mix64(base + ((epoch << np.uint64(32)) | indices[b]))
+        ok_out[b] = True
+        draws = n_cams if image[PER_CAMERA] != 0.0 else min(n_cams, 1)
+        for m in range(n_cams):
+            if m >= draws:
+                frame_of_out[b, m] = frame_of_out[b, 0]
+                continue
+            h, w = float(sizes[b, m, 0]), float(sizes[b, m, 1])
+            resize = image[RESIZE_LO] + (image[RESIZE_HI] - image[RESIZE_LO]) * _next_unit(state)
+            if image[OFFSET] != 0.0:
+                resize = fw / w + resize
+            new_w, new_h = int(w * resize), int(h * resize)
+            cut = image[BOT_LO] + (image[BOT_HI] - image[BOT_LO]) * _next_unit(state)
+            crop_h = int((1.0 - cut) * new_h) - int(fh)
+            crop_w = int(float(max(0, new_w - int(fw))) * _next_unit(state))
+            flip = 0.0
+            if image[RAND_FLIP] != 0.0:
+                flip = 1.0 if min(int(_next_unit(state) * 2.0), 1) == 1 else 0.0
+            rotate = image[ROT_LO] + (image[ROT_HI] - image[ROT_LO]) * _next_unit(state)
+            if new_w < 1 or new_h < 1 or not (resize > 0.0 and math.isfinite(resize)):
+                ok_out[b] = False
+            out = frames_out[row]
+            out[0], out[1], out[2], out[3], out[4], out[5], out[6] = resize, crop_w, crop_h, flip, rotate, fw, fh
+            frame_of_out[b, m] = row
+            row += 1
+        tr = transforms_out[b]
+        if bev[BEV_ON] == 0.0:
+            tr[0], tr[1], tr[2], tr[3] = 0.0, 1.0, 0.0, 0.0
+            continue
+        tr[0] = bev[BEV_ROT_LO] + (bev[BEV_ROT_HI] - bev[BEV_ROT_LO]) * _next_unit(state)
+        tr[1] = bev[SCALE_LO] + (bev[SCALE_HI] - bev[SCALE_LO]) * _next_unit(state)
+        tr[2] = 1.0 if _next_unit(state) < bev[FLIP_DX] else 0.0
+        tr[3] = 1.0 if _next_unit(state) < bev[FLIP_DY] else 0.0
+    return row
 
 
 @kernel()

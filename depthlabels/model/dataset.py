@@ -200,7 +200,7 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         self.mean = np.asarray(mean, dtype=np.float32).reshape(3, 1, 1)
         self.std = np.asarray(std, dtype=np.float32).reshape(3, 1, 1)
         self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()  # seen by persistent workers
-        targets.load_kernels()  # before a DataLoader forks its workers: they inherit them
+        targets.load_kernels(np.int64)  # before a DataLoader forks its workers: they inherit them
 
     @property
     def epoch(self) -> int:
@@ -216,7 +216,7 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         arrays = self._arrays([index])  # a batch of one
-        item = {k: (v[0].astype(np.int64) if k in _WIDENED else v[0]) for k, v in arrays.items()}
+        item = {k: v[0] for k, v in arrays.items()}
         if self.transform is not None:
             item = self.transform(item)
         return {k: (torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v)
@@ -234,27 +234,22 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         """The items of ``indices`` as stacked numpy arrays (a leading B axis) and a list of tokens.
 
         In a DataLoader worker, ``slot`` (a :class:`~depthlabels.model._transport.SlotBuffer`) is
-        where the batch's arrays are made, so that it leaves the worker without a copy; then ``bins``
-        is int64 already. Otherwise ``bins`` is in the targets' own integer dtype (widened later).
+        where the batch's arrays are made, so that it leaves the worker without a copy. ``bins``
+        is made int64 (torch's class-index dtype) by the targets kernel itself.
         """
         indices = [int(i) for i in indices]
         samples = [self.source[i] for i in indices]
         points = [self.source.points(i) for i in indices] if self.targets.needs_points else None
         empty = np.empty if slot is None else slot.empty
-        got = self.targets.batch(samples, indices, self.epoch, points, empty=empty)
+        got = self.targets.batch(samples, indices, self.epoch, points, empty=empty, bins_dtype=np.int64)
         lidar2img = empty(got.lidar2img.shape, np.float32)
         lidar2img[...] = got.lidar2img
         bev = empty((len(indices), 3, 3), np.float32)
         bev[...] = got.bev
-        if slot is None:
-            bins = got.bins
-        else:
-            bins = empty(got.bins.shape, np.int64)
-            bins[...] = got.bins
         out: dict[str, Any] = {
             "token": list(got.tokens),
             "lidar2img": lidar2img,
-            "bins": bins,
+            "bins": got.bins,
             "fg": np.greater_equal(got.owner, 0, out=empty(got.owner.shape, np.bool_)),
             "depth": got.depth,
             "bev": bev,
@@ -280,10 +275,6 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         return (stacked - self.mean) / self.std
 
 
-#: Item arrays made in a narrower integer dtype than the items' int64.
-_WIDENED = ("bins",)
-
-
 class _CollatedItems(SequenceABC):
     """The item dicts of one batch made together, holding the stacked batch too.
 
@@ -295,7 +286,7 @@ class _CollatedItems(SequenceABC):
     """
 
     def __init__(self, arrays: dict[str, Any], slot: Any = None) -> None:
-        self.arrays = arrays  # numpy, a leading B axis; bins narrow, or int64 when made in a worker's slot
+        self.arrays = arrays  # numpy, a leading B axis
         self.slot = slot
         self._batch: dict[str, Any] | None = None
         self._items: list[dict[str, Any]] | None = None
@@ -304,8 +295,8 @@ class _CollatedItems(SequenceABC):
     def batch(self) -> dict[str, Any]:
         """The stacked batch: tensors (int64 bins) and lists."""
         if self._batch is None:
-            self._batch = {k: (torch.from_numpy(v.astype(np.int64, copy=False) if k in _WIDENED else v)
-                               if isinstance(v, np.ndarray) else v) for k, v in self.arrays.items()}
+            self._batch = {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v)
+                           for k, v in self.arrays.items()}
         return self._batch
 
     def __len__(self) -> int:
