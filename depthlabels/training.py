@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import logging
 import weakref
 from collections.abc import Sequence as SequenceABC
@@ -198,16 +199,22 @@ def _augment_batch(augmentations: Sequence[Augmentation], src_cams: np.ndarray, 
                          transforms, src_cams, boxes, box_start)
 
 
+@functools.lru_cache(maxsize=None)
+def _online_kernels() -> Any:
+    """``_kernels.online`` (numba), imported on first use and then looked up for free (a batch's hot path)."""
+    from ._kernels import online
+
+    return online
+
+
 def _augment_rows(rows: np.ndarray, frame_of: np.ndarray, transforms: np.ndarray, src_cams: np.ndarray,
                   boxes: np.ndarray, box_start: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_augment_batch` of augmentations given as the kernel's arrays: frame rows (F, 7)
     (``_frame_row``), ``frame_of`` (B, M) int64, BEV ``transforms`` (B, 4) float64."""
-    from ._kernels.online import augment_kernel  # numba, imported on first use
-
     cams_out = np.empty_like(src_cams)
     boxes_out = np.empty_like(boxes)
     bev_out = np.empty((src_cams.shape[0], 3, 3))
-    augment_kernel(src_cams, rows, frame_of, transforms, box_start, boxes, cams_out, boxes_out, bev_out)
+    _online_kernels().augment_kernel(src_cams, rows, frame_of, transforms, box_start, boxes, cams_out, boxes_out, bev_out)
     return cams_out, boxes_out, bev_out
 
 
@@ -354,6 +361,7 @@ class _SampleArrays:
 
     lidar2img: np.ndarray  # (M, 4, 4) float64 source frame
     image_sizes: tuple[tuple[int, int], ...]
+    size_array: np.ndarray  # (M, 2) int64: image_sizes
     boxes: np.ndarray  # (N, 7) float64
     keep: np.ndarray  # (N,) bool: the config's class, visibility and point filters
     names: np.ndarray  # (N,) detection names
@@ -376,7 +384,8 @@ class _SampleArrays:
         boxes = parse_boxes(gt.boxes, allow_nonfinite=True)
         num_points = gt.num_points if known else None
         keep = select_boxes(config, len(boxes), labels=names, num_points=num_points, visibility=gt.visibility)
-        return cls(parse_lidar2img(sample.lidar2img), sizes, boxes, keep, names, num_points, gt.visibility)
+        return cls(parse_lidar2img(sample.lidar2img), sizes, np.array(sizes, np.int64).reshape(-1, 2), boxes, keep,
+                   names, num_points, gt.visibility)
 
 
 class OnlineTargets:
@@ -487,8 +496,6 @@ class OnlineTargets:
             return None
         if not (0 <= self.seed < 2**64 and 0 <= epoch < 2**32 and 0 <= min(indices) and max(indices) < 2**32):
             return None
-        from ._kernels.online import draw_kernel  # numba, imported on first use
-
         if self._policy is None:
             self._policy = _policy_arrays(self.image_aug, self.bev_aug)
         count, cams = len(arrays), arrays[0].lidar2img.shape[0]
@@ -496,9 +503,10 @@ class OnlineTargets:
         frame_of = np.empty((count, cams), np.int64)
         transforms = np.empty((count, 4))
         ok = np.empty(count, np.bool_)
-        used = draw_kernel(np.uint64(self.seed), np.uint64(epoch), np.array(indices, np.uint64),
-                           np.array([a.image_sizes for a in arrays], np.int64).reshape(count, cams, 2),
-                           *self._policy, rows, frame_of, transforms, ok)
+        used = _online_kernels().draw_kernel(
+            np.uint64(self.seed), np.uint64(epoch), np.array(indices, np.uint64),
+            np.concatenate([a.size_array for a in arrays]).reshape(count, cams, 2), *self._policy, rows, frame_of,
+            transforms, ok)
         if not ok.all():
             return None
         return rows[:used], frame_of, transforms
@@ -582,9 +590,10 @@ class OnlineTargets:
         if len(cams) > 1:
             raise DatasetError(f"samples {[s.token for s in samples]}: different numbers of cameras {sorted(cams)} "
                                "in one batch")
-        box_start = np.cumsum([0] + [a.boxes.shape[0] for a in arrays], dtype=np.int64)
+        (cams,) = cams
+        box_start = np.array(list(itertools.accumulate((a.boxes.shape[0] for a in arrays), initial=0)), np.int64)
         boxes = np.concatenate([a.boxes for a in arrays])
-        src_cams = np.stack([a.lidar2img for a in arrays])
+        src_cams = np.concatenate([a.lidar2img for a in arrays]).reshape(len(arrays), cams, 4, 4)
         drawn = self._draw_in_kernel(arrays, indices, epoch)
         if drawn is not None:  # train mode with an image policy: the draws too in a kernel
             augs: Sequence[Augmentation] = _DrawnAugmentations(self, [a.image_sizes for a in arrays], indices, epoch)
@@ -609,11 +618,11 @@ class OnlineTargets:
             keep = np.concatenate([a.keep for a in arrays])
             uv, valid, box_depth, depth, owner, bins = _object_targets(boxes, box_start, keep, lidar2img, size, config,
                                                                        empty, bins_dtype)
-        out_shape = config.output_shape(size)
         maps = depth.shape
         lidar = obj_lidar = None
         moved: list[np.ndarray | None] = []
         if self.needs_points:
+            out_shape = config.output_shape(size)
             lidar = np.zeros(maps, np.float32) if "lidar" in self.targets else None
             obj_lidar = np.zeros(maps, np.float32) if "object-lidar" in self.targets else None
             for b, (sample, aug, pts) in enumerate(zip(samples, augs, points)):
@@ -664,22 +673,31 @@ def _object_targets(boxes: np.ndarray, box_start: np.ndarray, keep: np.ndarray, 
     (M, N_b, 4) / (M, N_b)) and the (B, M, H_out, W_out) depth, owner and bins (``bins_dtype``, default the
     config's); ``empty`` makes the depth maps, and the bins when ``bins_dtype`` is given.
     """
-    from ._kernels.constants import MODE_CODE, PIXEL_CODE, RULE_CODE
-    from ._kernels.online import batch_targets_kernel  # numba, imported on first use
-    from .targets import _discretize_constants
-
     count, cams = lidar2img.shape[:2]
     total = int(box_start[-1])
-    out_h, out_w, cell_h, cell_w = config.output_shape(size)
+    (out_h, out_w), scalars, consts = _kernel_constants(config, size)
     maps = (count, cams, out_h, out_w)
     depth, owner = empty(maps, np.float32), np.empty(maps, np.int32)
     bins = np.empty(maps, config.bins_dtype) if bins_dtype is None else empty(maps, bins_dtype)
     uv, valid, box_depth = np.empty(cams * total * 4), np.empty(cams * total, np.bool_), np.empty(cams * total)
-    batch_targets_kernel(boxes, box_start, keep, lidar2img, float(size[1]), float(size[0]), RULE_CODE[config.rule],
-                         config.z_near, config.depth_filter, config.depth_min, config.depth_max,
-                         PIXEL_CODE[config.pixel], float(cell_h), float(cell_w), MODE_CODE[config.mode],
-                         _discretize_constants(config), config.num_bins, uv, valid, box_depth, depth, owner, bins)
+    _online_kernels().batch_targets_kernel(boxes, box_start, keep, lidar2img, *scalars, consts, config.num_bins,
+                                           uv, valid, box_depth, depth, owner, bins)
     return uv, valid, box_depth, depth, owner, bins
+
+
+@functools.lru_cache(maxsize=64)
+def _kernel_constants(config: DepthConfig, size: tuple[int, int]) -> tuple[tuple[int, int], tuple, np.ndarray]:
+    """``batch_targets_kernel``'s fixed arguments for a config and image size (H, W): the output
+    (H_out, W_out), the scalars from ``width`` to ``mode`` in its order, discretize's constants.
+    Memoised: a batch's hot path (DepthConfig is frozen and hashable)."""
+    from ._kernels.constants import MODE_CODE, PIXEL_CODE, RULE_CODE
+    from .targets import _discretize_constants
+
+    out_h, out_w, cell_h, cell_w = config.output_shape(size)
+    scalars = (float(size[1]), float(size[0]), RULE_CODE[config.rule], config.z_near, config.depth_filter,
+               config.depth_min, config.depth_max, PIXEL_CODE[config.pixel], float(cell_h), float(cell_w),
+               MODE_CODE[config.mode])
+    return (out_h, out_w), scalars, _discretize_constants(config)
 
 
 def _policy_arrays(image_aug: ImageAugConfig, bev_aug: BEVAugConfig | None) -> tuple[np.ndarray, np.ndarray]:

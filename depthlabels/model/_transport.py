@@ -93,8 +93,7 @@ ForkingPickler.register(TargetsBatch, _reduce_for_queue)
 def _small(batch: Mapping[str, Any]) -> bool:
     """Whether a batch goes through a slot or the pipe: CPU tensors without grad, PIPE_BYTES at most."""
     tensors = [v for v in batch.values() if isinstance(v, torch.Tensor)]
-    return sum(v.nbytes for v in tensors) <= PIPE_BYTES and not any(
-        v.device.type != "cpu" or v.requires_grad for v in tensors)
+    return sum(v.nbytes for v in tensors) <= PIPE_BYTES and all(v.is_cpu and not v.requires_grad for v in tensors)
 
 
 class _Narrowed:
@@ -159,10 +158,9 @@ class _WorkerPool:
     def reserve(self) -> SlotBuffer | None:
         """A free slot, taken (None: every slot is taken)."""
         with self._lock:
-            free = np.flatnonzero(self.memory[:self.slots] == 0)
-            if not free.size:
+            slot = self.memory[:self.slots].tobytes().find(0)  # the first free one
+            if slot < 0:
                 return None
-            slot = int(free[0])
             self.memory[slot] = 1
         return SlotBuffer(self, slot)
 
@@ -170,11 +168,14 @@ class _WorkerPool:
         """The message of ``batch`` in a slot: its tensors that already lie in ``reserved`` (a slot taken
         for it and not sent yet) stay where they are, the others are copied in. None when no slot is
         free (send it through the pipe)."""
-        arrays = {k: v.numpy() for k, v in batch.items() if isinstance(v, torch.Tensor)}
+        tensors = {k: v for k, v in batch.items() if isinstance(v, torch.Tensor)}
+        dtypes = {k: _numpy_dtype(v) for k, v in tensors.items()}  # TypeError: none (bfloat16...)
         usable = reserved is not None and reserved.pool is self and not reserved.claimed
-        buffer = reserved if usable and reserved.room_for(arrays) else None
+        starts = {k: reserved.offset_of(v) for k, v in tensors.items()} if usable else {}
+        buffer = reserved if usable and reserved.room_for(tensors, starts) else None
         if buffer is None:
-            total = sum(_aligned(a.nbytes) for a in arrays.values())
+            starts = {}
+            total = sum(_aligned(v.nbytes) for v in tensors.values())
             if total > self.capacity:  # a larger batch than the pool's first: a larger pool
                 pool = _WorkerPool._current = _WorkerPool(max(2 * self.capacity, _capacity(total)))
                 return pool.put(batch)
@@ -183,16 +184,16 @@ class _WorkerPool:
                 return None
         layout = []
         for key, value in batch.items():
-            if key in arrays:
-                array = arrays[key]
-                start = buffer.offset_of(array)
-                if start is None:
-                    copy = buffer.empty(array.shape, array.dtype)
-                    copy[...] = array
-                    start = buffer.offset_of(copy)
-                layout.append((key, array.dtype.str, array.shape, start))
-            else:
+            if key not in tensors:
                 layout.append((key, None, value, None))
+                continue
+            start = starts.get(key)
+            if start is None:  # not made in this slot: copied in
+                array = tensors[key].numpy()
+                copy = buffer.empty(array.shape, array.dtype)
+                copy[...] = array
+                start = buffer.offset_of(copy)
+            layout.append((key, dtypes[key], tuple(value.shape), start))
         buffer.claimed = True  # a second batch made of the same tensors is copied into a slot of its own
         return _SlotMessage(buffer, layout)
 
@@ -206,6 +207,18 @@ class _EmptyPool(_WorkerPool):
 
     def reserve(self) -> None:
         return None
+
+
+#: numpy's dtype string of each torch dtype met so far.
+_DTYPE_STR: dict[torch.dtype, str] = {}
+
+
+def _numpy_dtype(tensor: torch.Tensor) -> str:
+    """The numpy dtype string of a tensor's dtype; TypeError for one numpy has no type for."""
+    found = _DTYPE_STR.get(tensor.dtype)
+    if found is None:
+        found = _DTYPE_STR[tensor.dtype] = torch.empty(0, dtype=tensor.dtype).numpy().dtype.str
+    return found
 
 
 def _aligned(nbytes: int) -> int:
@@ -242,16 +255,20 @@ class SlotBuffer:
         self.used += _aligned(nbytes)
         return out
 
-    def offset_of(self, array: np.ndarray) -> int | None:
-        """Where a C-contiguous array made in this slot starts (bytes), else None."""
-        at = array.__array_interface__["data"][0] - self._address
-        if array.flags.c_contiguous and 0 <= at and at + array.nbytes <= self.used:
+    def offset_of(self, array: np.ndarray | torch.Tensor) -> int | None:
+        """Where a C-contiguous array (or tensor) made in this slot starts (bytes), else None."""
+        if isinstance(array, torch.Tensor):  # data_ptr: ~10x cheaper than numpy's __array_interface__
+            address, contiguous = array.data_ptr(), array.is_contiguous()
+        else:
+            address, contiguous = array.__array_interface__["data"][0], array.flags.c_contiguous
+        at = address - self._address
+        if contiguous and 0 <= at and at + array.nbytes <= self.used:
             return at
         return None
 
-    def room_for(self, arrays: Mapping[str, np.ndarray]) -> bool:
-        """Whether the arrays not made here fit in what is left of the slot."""
-        need = sum(_aligned(a.nbytes) for a in arrays.values() if self.offset_of(a) is None)
+    def room_for(self, tensors: Mapping[str, torch.Tensor], starts: Mapping[str, int | None]) -> bool:
+        """Whether the tensors not made here (``starts[key]`` None) fit in what is left of the slot."""
+        need = sum(_aligned(v.nbytes) for k, v in tensors.items() if starts[k] is None)
         return self.used + need <= self._bytes.size
 
     def hand_over(self) -> None:

@@ -200,12 +200,22 @@ class OnlineTargetsDataset(torch.utils.data.Dataset):
         self.mean = np.asarray(mean, dtype=np.float32).reshape(3, 1, 1)
         self.std = np.asarray(std, dtype=np.float32).reshape(3, 1, 1)
         self._epoch = torch.zeros((), dtype=torch.int64).share_memory_()  # seen by persistent workers
+        self._epoch_now = self._epoch.numpy()  # a view of it, read once a batch (~0.1 µs; the tensor ~0.4 µs)
         targets.load_kernels(np.int64)  # before a DataLoader forks its workers: they inherit them
+
+    def __getstate__(self) -> dict[str, Any]:  # to spawned workers: the shared tensor, not a copy of the view
+        state = dict(self.__dict__)
+        del state["_epoch_now"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._epoch_now = self._epoch.numpy()
 
     @property
     def epoch(self) -> int:
         """The epoch whose augmentations are drawn (:meth:`set_epoch`)."""
-        return int(self._epoch)
+        return int(self._epoch_now)
 
     def set_epoch(self, epoch: int) -> None:
         """Draw the augmentations of ``epoch`` from now on (in this process and in its DataLoader workers)."""

@@ -114,6 +114,22 @@ def test_set_epoch_reaches_persistent_workers(source):
         assert torch.equal(got, torch.stack([data[i]["lidar2img"] for i in range(len(data))])), epoch
 
 
+def test_a_pickled_dataset_shares_the_epoch(source):
+    """Pickled as a spawned worker gets it (ForkingPickler), the dataset still reads the epoch from
+    the shared memory the parent's set_epoch writes, not from a copy made when it was pickled."""
+    from multiprocessing.reduction import ForkingPickler
+    import pickle
+
+    data = OnlineTargetsDataset(source, OnlineTargets(CONFIG, POLICY, seed=5), images=False)
+    data.set_epoch(2)
+    copied = pickle.loads(ForkingPickler.dumps(data))
+    assert copied.epoch == 2
+    data.set_epoch(7)
+    assert copied.epoch == 7 and data.epoch == 7
+    copied.set_epoch(9)
+    assert data.epoch == 9
+
+
 def _send(batch):
     """A batch through a worker's queue and back: what ForkingPickler makes of it, then unpickled."""
     import pickle
