@@ -144,7 +144,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=REPO / "out" / "bench")
     parser.add_argument("--scenes", type=int, default=2)
     parser.add_argument("--samples", type=int, default=40)
-    parser.add_argument("--items", type=int, default=4000, help="samples per DataLoader measurement")
+    parser.add_argument("--items", type=int, default=20000,
+                        help="samples per DataLoader measurement (~1-2 s: shorter windows swing with the machine)")
     parser.add_argument("--image-items", type=int, default=64, help="samples of the with-images measurement")
     parser.add_argument("--batch-size", type=int, default=8)
     args = parser.parse_args()

@@ -33,7 +33,6 @@ import functools
 import itertools
 import logging
 import weakref
-from collections.abc import Sequence as SequenceABC
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -227,36 +226,39 @@ def _frame_row(frame: CameraFrame | None) -> tuple[float, ...]:
             float(size[1]), float(size[0]))
 
 
-class _DrawnAugmentations(SequenceABC):
-    """A batch's :class:`Augmentation` objects, made when first asked for.
+class _DrawnAugmentations:
+    """What a batch's :class:`Augmentation` objects are drawn from, for when they are first read.
 
-    The batch's kernel drew their parameters (``_kernels.online.draw_kernel``: the same numbers as
-    :meth:`OnlineTargets.augmentation`); the objects are drawn again in Python only for a caller
-    that reads them (image warps, LiDAR points), which a batch of targets alone never does.
+    The batch's kernel drew their parameters (``_kernels.online.draw_kernel``: the numbers of
+    :meth:`OnlineTargets.augmentation`); :meth:`draw` draws the objects again in Python, for a
+    caller that reads them (image warps, LiDAR points), which a batch of targets alone never
+    does. It keeps the policies and seed the batch was made with, whatever happens to its
+    ``OnlineTargets`` afterwards.
     """
 
-    def __init__(self, online: OnlineTargets, sizes: Sequence[tuple[tuple[int, int], ...]], indices: Sequence[int],
-                 epoch: int) -> None:
-        self._online, self._sizes, self._indices, self._epoch = online, sizes, indices, epoch
-        self._made: tuple[Augmentation, ...] | None = None
+    def __init__(self, seed: int, image_aug: ImageAugConfig, bev_aug: BEVAugConfig | None,
+                 sizes: Sequence[tuple[tuple[int, int], ...]], indices: Sequence[int], epoch: int) -> None:
+        self.seed, self.image_aug, self.bev_aug = seed, image_aug, bev_aug
+        self.sizes, self.indices, self.epoch = sizes, indices, epoch
 
-    def _all(self) -> tuple[Augmentation, ...]:
-        if self._made is None:
-            self._made = tuple(self._online._draw(s, i, self._epoch)
-                               for s, i in zip(self._sizes, self._indices))
-        return self._made
+    def draw(self) -> tuple[Augmentation, ...]:
+        return tuple(_draw(self.image_aug, self.bev_aug, None, self.seed, True, s, i, self.epoch)
+                     for s, i in zip(self.sizes, self.indices))
 
-    def __len__(self) -> int:
-        return len(self._indices)
 
-    def __getitem__(self, index):
-        return self._all()[index]
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, SequenceABC) and tuple(self) == tuple(other)
-
-    def __repr__(self) -> str:
-        return repr(self._all())
+def _draw(image_aug: ImageAugConfig | None, bev_aug: BEVAugConfig | None, image_size: tuple[int, int] | None,
+          seed: int, train: bool, sizes: Sequence[tuple[int, int]], index: int, epoch: int) -> Augmentation:
+    """One sample's augmentation under these policies (``OnlineTargets``' fields), from (seed, epoch,
+    index)'s stream in train mode: the image policy's draws, then the BEV policy's."""
+    rng = sample_rng(seed, index, epoch) if train else None
+    if image_aug is not None:
+        frames = image_aug.sample_cameras(sizes, rng, train=train)
+    elif image_size is not None:
+        frames = [CameraFrame.fit(s, image_size) for s in sizes]
+    else:
+        frames = [CameraFrame.identity(s) for s in sizes]
+    bev = bev_aug.sample(rng, train=True) if (bev_aug is not None and train) else _IDENTITY
+    return Augmentation(tuple(frames), bev)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -314,7 +316,7 @@ class AugmentedBatch:
     """
 
     tokens: tuple[str, ...]
-    augmentations: tuple[Augmentation, ...]
+    _augmentations: tuple[Augmentation, ...] | _DrawnAugmentations  # made when first read (``augmentations``)
     lidar2img: np.ndarray
     boxes: np.ndarray
     box_start: np.ndarray
@@ -333,6 +335,13 @@ class AugmentedBatch:
 
     def __len__(self) -> int:
         return len(self.tokens)
+
+    @functools.cached_property
+    def augmentations(self) -> tuple[Augmentation, ...]:
+        """Each sample's :class:`Augmentation` (drawn again in Python, the first time, when the
+        batch's kernel drew them)."""
+        made = self._augmentations
+        return made if isinstance(made, tuple) else made.draw()
 
     @functools.cached_property
     def fg(self) -> np.ndarray:
@@ -445,7 +454,8 @@ class OnlineTargets:
         self.seed = int(seed)
         self.train = bool(train)
         self._arrays: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-        self._policy: tuple[np.ndarray, np.ndarray] | None = None  # draw_kernel's parameters, made on first use
+        # (image_aug, bev_aug, draw_kernel's arrays of them), made on first use and when the policies change
+        self._policy: tuple | None = None
 
     def __getstate__(self) -> dict[str, Any]:  # to worker processes: without the per-sample cache
         state = dict(self.__dict__)
@@ -476,15 +486,7 @@ class OnlineTargets:
         return self._draw(self._sample_arrays(sample).image_sizes, index, epoch)
 
     def _draw(self, sizes: Sequence[tuple[int, int]], index: int, epoch: int) -> Augmentation:
-        rng = sample_rng(self.seed, index, epoch) if self.train else None
-        if self.image_aug is not None:
-            frames = self.image_aug.sample_cameras(sizes, rng, train=self.train)
-        elif self.image_size is not None:
-            frames = [CameraFrame.fit(s, self.image_size) for s in sizes]
-        else:
-            frames = [CameraFrame.identity(s) for s in sizes]
-        bev = self.bev_aug.sample(rng, train=True) if (self.bev_aug is not None and self.train) else _IDENTITY
-        return Augmentation(tuple(frames), bev)
+        return _draw(self.image_aug, self.bev_aug, self.image_size, self.seed, self.train, sizes, index, epoch)
 
     def _draw_in_kernel(self, arrays: Sequence[_SampleArrays], indices: Sequence[int],
                         epoch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -496,17 +498,20 @@ class OnlineTargets:
             return None
         if not (0 <= self.seed < 2**64 and 0 <= epoch < 2**32 and 0 <= min(indices) and max(indices) < 2**32):
             return None
-        if self._policy is None:
-            self._policy = _policy_arrays(self.image_aug, self.bev_aug)
         count, cams = len(arrays), arrays[0].lidar2img.shape[0]
+        if not cams:  # no frame to take the size from (the Python path's (1, 1))
+            return None
+        policy = self._policy
+        if policy is None or policy[0] is not self.image_aug or policy[1] is not self.bev_aug:  # set since
+            policy = self._policy = (self.image_aug, self.bev_aug, *_policy_arrays(self.image_aug, self.bev_aug))
         rows = np.empty((count * cams, 7))
         frame_of = np.empty((count, cams), np.int64)
         transforms = np.empty((count, 4))
         ok = np.empty(count, np.bool_)
         used = _online_kernels().draw_kernel(
             np.uint64(self.seed), np.uint64(epoch), np.array(indices, np.uint64),
-            np.concatenate([a.size_array for a in arrays]).reshape(count, cams, 2), *self._policy, rows, frame_of,
-            transforms, ok)
+            np.concatenate([a.size_array for a in arrays]).reshape(count, cams, 2), policy[2], policy[3], rows,
+            frame_of, transforms, ok)
         if not ok.all():
             return None
         return rows[:used], frame_of, transforms
@@ -577,7 +582,8 @@ class OnlineTargets:
             makes them in the shared memory its batch leaves through. Default ``np.empty``.
         bins_dtype : numpy integer dtype, optional
             The dtype of ``bins`` (default ``config.bins_dtype``); torch's int64 for a training
-            batch saves widening the bins afterwards. ``empty`` makes them too.
+            batch saves widening the bins afterwards. ``empty`` makes them too (rules exact / corners /
+            crossdtr).
         """
         samples, indices = list(samples), [int(i) for i in indices]
         if not samples or len(samples) != len(indices):
@@ -596,7 +602,8 @@ class OnlineTargets:
         src_cams = np.concatenate([a.lidar2img for a in arrays]).reshape(len(arrays), cams, 4, 4)
         drawn = self._draw_in_kernel(arrays, indices, epoch)
         if drawn is not None:  # train mode with an image policy: the draws too in a kernel
-            augs: Sequence[Augmentation] = _DrawnAugmentations(self, [a.image_sizes for a in arrays], indices, epoch)
+            augs: tuple[Augmentation, ...] | _DrawnAugmentations = _DrawnAugmentations(
+                self.seed, self.image_aug, self.bev_aug, [a.image_sizes for a in arrays], indices, epoch)
             size = self.image_aug.final_dim
             lidar2img, boxes, bev = _augment_rows(*drawn, src_cams, boxes, box_start)
         else:
@@ -623,9 +630,10 @@ class OnlineTargets:
         moved: list[np.ndarray | None] = []
         if self.needs_points:
             out_shape = config.output_shape(size)
+            drawn_augs = augs if isinstance(augs, tuple) else augs.draw()
             lidar = np.zeros(maps, np.float32) if "lidar" in self.targets else None
             obj_lidar = np.zeros(maps, np.float32) if "object-lidar" in self.targets else None
-            for b, (sample, aug, pts) in enumerate(zip(samples, augs, points)):
+            for b, (sample, aug, pts) in enumerate(zip(samples, drawn_augs, points)):
                 moved.append(self._lidar_targets(sample, aug, pts, lidar2img[b], boxes[box_start[b]:box_start[b + 1]],
                                                  depth[b], owner[b], size, out_shape,
                                                  None if lidar is None else lidar[b],

@@ -472,15 +472,36 @@ def test_a_batch_drawn_in_the_kernel_equals_one_drawn_in_python(lidar_source, mo
     with monkeypatch.context() as m:
         m.setattr(OnlineTargets, "_draw_in_kernel", lambda *a: None)
         slow = online.batch([samples[i] for i in order], order, epoch=3)
-    assert type(fast.augmentations).__name__ == "_DrawnAugmentations" and isinstance(slow.augmentations, tuple)
-    assert fast.augmentations == slow.augmentations and list(fast.augmentations) == list(slow.augmentations)
+    assert isinstance(slow._augmentations, tuple) and not isinstance(fast._augmentations, tuple)  # drawn when read
+    online.seed, online.bev_aug = 99, None  # changed after the batch: its augmentations are still its own
+    assert type(fast.augmentations) is tuple and fast.augmentations == slow.augmentations
+    online.seed, online.bev_aug = 5, BEVAugConfig.preset("bevdet")
     for name in ("lidar2img", "boxes", "bev", "depth", "owner"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
     assert fast.bins.dtype == np.int64 and slow.bins.dtype == config.bins_dtype
     np.testing.assert_array_equal(fast.bins, slow.bins.astype(np.int64))
     assert fast.fg.sum() > 50
+    for image_aug, bev_aug in ((ImageAugConfig.preset("petr"), None), (POLICY, BEVAugConfig.preset("petr"))):
+        online.image_aug, online.bev_aug = image_aug, bev_aug  # policies set after a batch: the next uses them
+        fast = online.batch(samples[:3], [0, 1, 2], epoch=1)
+        with monkeypatch.context() as m:
+            m.setattr(OnlineTargets, "_draw_in_kernel", lambda *a: None)
+            slow = online.batch(samples[:3], [0, 1, 2], epoch=1)
+        assert fast.image_size == image_aug.final_dim
+        for name in ("lidar2img", "boxes", "bev", "depth", "bins"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=f"{image_aug} {name}")
     empty = OnlineTargets(config, ImageAugConfig(final_dim=(4, 4), resize_lim=(1e-6, 1e-6)))
     with pytest.raises(dl.ConfigError, match="leaves no pixels"):
         empty.batch(samples[:2], [0, 1])
+    tiny_camera = dataclasses.replace(samples[0], cameras=(samples[0].cameras[0], dataclasses.replace(
+        samples[0].cameras[1], width=1, height=1)) + samples[0].cameras[2:])
+    shared = OnlineTargets(config, ImageAugConfig.preset("petr"))  # one draw for every camera
+    with pytest.raises(dl.ConfigError, match="resized_size"):  # the first camera's resize leaves it none
+        shared.batch([tiny_camera], [0])
+    no_cameras = dataclasses.replace(samples[0], cameras=())
+    with monkeypatch.context() as m:
+        m.setattr(OnlineTargets, "_draw_in_kernel", lambda *a: None)
+        expect = shared.batch([no_cameras], [0])
+    assert shared.batch([no_cameras], [0]).image_size == expect.image_size
     with pytest.raises(dl.ConfigError, match="index < 2\\*\\*32"):
         online.batch(samples[:1], [2**32])

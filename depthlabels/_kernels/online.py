@@ -60,8 +60,8 @@ def draw_kernel(seed, epoch, indices, sizes, image, bev, frames_out, frame_of_ou
     parameters (the constants above). Out: frames_out (B·M, 7) float64 rows of ``image_matrix``
     (only the first of a sample's rows when one draw serves all its cameras), frame_of_out (B, M)
     int64, transforms_out (B, 4) float64 rows of ``bev_matrix``, ok_out (B,) bool: False where a
-    resize leaves no pixels (``ImageAugConfig.sample`` raises there; the caller redraws in Python
-    for the error).
+    resize leaves a camera no pixels (``ImageAugConfig.sample`` / ``CameraFrame`` raise there; the
+    caller redraws in Python for the error).
 
     The draws per camera: resize, bottom cut, crop x, flip (only with ``rand_flip``), rotation;
     then per sample: BEV rotation, scale, flip x, flip y (``ImageAugConfig.sample``,
@@ -78,10 +78,12 @@ def draw_kernel(seed, epoch, indices, sizes, image, bev, frames_out, frame_of_ou
         ok_out[b] = True
         draws = n_cams if image[PER_CAMERA] != 0.0 else min(n_cams, 1)
         for m in range(n_cams):
-            if m >= draws:
-                frame_of_out[b, m] = frame_of_out[b, 0]
-                continue
             h, w = float(sizes[b, m, 0]), float(sizes[b, m, 1])
+            if m >= draws:  # the first camera's draw, resized for this camera's size
+                frame_of_out[b, m] = frame_of_out[b, 0]
+                if int(w * frames_out[frame_of_out[b, 0], 0]) < 1 or int(h * frames_out[frame_of_out[b, 0], 0]) < 1:
+                    ok_out[b] = False
+                continue
             resize = image[RESIZE_LO] + (image[RESIZE_HI] - image[RESIZE_LO]) * _next_unit(state)
             if image[OFFSET] != 0.0:
                 resize = fw / w + resize

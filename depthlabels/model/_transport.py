@@ -91,9 +91,12 @@ ForkingPickler.register(TargetsBatch, _reduce_for_queue)
 
 
 def _small(batch: Mapping[str, Any]) -> bool:
-    """Whether a batch goes through a slot or the pipe: CPU tensors without grad, PIPE_BYTES at most."""
+    """Whether a batch goes through a slot or the pipe: dense (strided) CPU tensors without grad,
+    PIPE_BYTES at most; others (sparse...) go torch's way. Conjugate and negative views are sent
+    resolved (torch's own way drops those bits)."""
     tensors = [v for v in batch.values() if isinstance(v, torch.Tensor)]
-    return sum(v.nbytes for v in tensors) <= PIPE_BYTES and all(v.is_cpu and not v.requires_grad for v in tensors)
+    return all(v.layout == torch.strided and v.is_cpu and not v.requires_grad for v in tensors) and sum(
+        v.nbytes for v in tensors) <= PIPE_BYTES
 
 
 class _Narrowed:
@@ -105,7 +108,7 @@ class _Narrowed:
 
 def _to_wire(tensor: torch.Tensor) -> np.ndarray | _Narrowed:
     """A tensor's numpy array; an int64 one narrowed to uint8 / int16 when its values fit."""
-    array = tensor.numpy()
+    array = tensor.resolve_conj().resolve_neg().numpy()
     if array.dtype == np.int64 and array.size:
         lo, hi = int(array.min()), int(array.max())
         for narrow in (np.uint8, np.int16):
@@ -189,7 +192,7 @@ class _WorkerPool:
                 continue
             start = starts.get(key)
             if start is None:  # not made in this slot: copied in
-                array = tensors[key].numpy()
+                array = tensors[key].resolve_conj().resolve_neg().numpy()
                 copy = buffer.empty(array.shape, array.dtype)
                 copy[...] = array
                 start = buffer.offset_of(copy)
@@ -258,7 +261,8 @@ class SlotBuffer:
     def offset_of(self, array: np.ndarray | torch.Tensor) -> int | None:
         """Where a C-contiguous array (or tensor) made in this slot starts (bytes), else None."""
         if isinstance(array, torch.Tensor):  # data_ptr: ~10x cheaper than numpy's __array_interface__
-            address, contiguous = array.data_ptr(), array.is_contiguous()
+            address = array.data_ptr()
+            contiguous = array.is_contiguous() and not (array.is_conj() or array.is_neg())  # as the bytes read
         else:
             address, contiguous = array.__array_interface__["data"][0], array.flags.c_contiguous
         at = address - self._address

@@ -169,6 +169,11 @@ def test_a_batch_sent_through_the_pipe_arrives_as_it_was(monkeypatch):
         assert back["token"] == ["a", "b"] and set(back) == set(batch)
         for key in ("bins", "fg", "depth"):
             assert back[key].dtype == batch[key].dtype and torch.equal(back[key], batch[key]), (top, key)
+    lazy = transport.TargetsBatch(token=["a"], z=torch.tensor([[1 + 2j, 3 - 1j]]).conj(),
+                                  n=torch._neg_view(torch.tensor([[1.0, 2.0]])))
+    assert lazy["z"].is_conj() and lazy["n"].is_neg()
+    back = _send(lazy)  # conjugate / negative views: their values (torch's own sending drops the bits)
+    assert torch.equal(back["z"], torch.tensor([[1 - 2j, 3 + 1j]])) and torch.equal(back["n"], torch.tensor([[-1.0, -2.0]]))
     big = collate_targets([{"token": "a", "images": torch.zeros(transport.PIPE_BYTES // 4 + 1)}])
     assert transport._reduce_for_queue(big)[0] is transport.TargetsBatch
     assert torch.equal(_send(big)["images"], big["images"])
@@ -205,6 +210,18 @@ def test_worker_batches_stay_intact_while_held_and_their_slots_come_back(source)
     del held, kept
     gc.collect()
     assert not any(memory[:_transport._SLOTS].any() for memory in pools)  # all let go: every slot free
+
+
+def _in_slot_offset(tensor):
+    """Where ``tensor`` would be sent from in a fresh slot that holds its bytes, or None (copied)."""
+    from depthlabels.model import _transport as transport
+
+    pool = transport._WorkerPool(1 << 16)
+    slot = pool.reserve()
+    base = torch.from_numpy(slot.empty(tuple(tensor.shape), transport._numpy_dtype(tensor)))
+    base.copy_(tensor.resolve_conj().resolve_neg())
+    view = base.conj() if tensor.is_conj() else torch._neg_view(base) if tensor.is_neg() else base
+    return slot.offset_of(view)
 
 
 def test_a_worker_batch_is_sent_as_it_is_when_sent(source, monkeypatch):
@@ -244,6 +261,14 @@ def test_a_worker_batch_is_sent_as_it_is_when_sent(source, monkeypatch):
     bf16["weight"] = torch.ones(2, dtype=torch.bfloat16)  # numpy has no bfloat16
     assert transport._reduce_for_queue(bf16)[0] is transport.TargetsBatch
     assert torch.equal(_send(bf16)["weight"], bf16["weight"])
+    views = collate_targets(data.__getitems__([5]))  # made in a slot; a collate function's lazy views of it
+    complex_map = views["depth"].to(torch.complex64) * (1 + 2j)
+    views["conj"], views["neg"] = complex_map.conj(), torch._neg_view(views["depth"])
+    assert views["conj"].is_conj() and views["neg"].is_neg()
+    got = _send(views)  # their values, not the bytes under them
+    assert torch.equal(got["conj"], complex_map.conj().resolve_conj()) and torch.equal(got["neg"], -views["depth"])
+    for lazy in ("conj", "neg"):  # a lazy view of a slot's bytes is copied out resolved, never sent from them
+        assert _in_slot_offset(views[lazy]) is None and _in_slot_offset(views[lazy].resolve_conj().resolve_neg()) == 0
 
 
 def test_a_worker_makes_its_batch_in_the_slot_it_sends_and_frees_what_it_does_not_send(source, monkeypatch):
