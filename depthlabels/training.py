@@ -213,7 +213,8 @@ def _augment_rows(rows: np.ndarray, frame_of: np.ndarray, transforms: np.ndarray
     cams_out = np.empty_like(src_cams)
     boxes_out = np.empty_like(boxes)
     bev_out = np.empty((src_cams.shape[0], 3, 3))
-    _online_kernels().augment_kernel(src_cams, rows, frame_of, transforms, box_start, boxes, cams_out, boxes_out, bev_out)
+    _online_kernels().augment_kernel(src_cams, rows, frame_of, transforms, box_start, boxes, cams_out, boxes_out,
+                                     bev_out)
     return cams_out, boxes_out, bev_out
 
 
@@ -454,8 +455,6 @@ class OnlineTargets:
         self.seed = int(seed)
         self.train = bool(train)
         self._arrays: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-        # (image_aug, bev_aug, draw_kernel's arrays of them), made on first use and when the policies change
-        self._policy: tuple | None = None
 
     def __getstate__(self) -> dict[str, Any]:  # to worker processes: without the per-sample cache
         state = dict(self.__dict__)
@@ -465,7 +464,6 @@ class OnlineTargets:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._arrays = weakref.WeakKeyDictionary()
-        self.__dict__.setdefault("_policy", None)
 
     def _sample_arrays(self, sample: Any) -> _SampleArrays:
         try:
@@ -501,17 +499,15 @@ class OnlineTargets:
         count, cams = len(arrays), arrays[0].lidar2img.shape[0]
         if not cams:  # no frame to take the size from (the Python path's (1, 1))
             return None
-        policy = self._policy
-        if policy is None or policy[0] is not self.image_aug or policy[1] is not self.bev_aug:  # set since
-            policy = self._policy = (self.image_aug, self.bev_aug, *_policy_arrays(self.image_aug, self.bev_aug))
+        image, bev = _policy_arrays(self.image_aug, self.bev_aug)
         rows = np.empty((count * cams, 7))
         frame_of = np.empty((count, cams), np.int64)
         transforms = np.empty((count, 4))
         ok = np.empty(count, np.bool_)
         used = _online_kernels().draw_kernel(
             np.uint64(self.seed), np.uint64(epoch), np.array(indices, np.uint64),
-            np.concatenate([a.size_array for a in arrays]).reshape(count, cams, 2), policy[2], policy[3], rows,
-            frame_of, transforms, ok)
+            np.concatenate([a.size_array for a in arrays]).reshape(count, cams, 2), image, bev, rows, frame_of,
+            transforms, ok)
         if not ok.all():
             return None
         return rows[:used], frame_of, transforms
@@ -552,11 +548,10 @@ class OnlineTargets:
             _object_targets(boxes, box_start, np.zeros(0, np.bool_), lidar2img, (16, 16), self.config,
                             bins_dtype=bins_dtype)
         if self.train and self.image_aug is not None:
-            from ._kernels.online import draw_kernel
-
             image, bev = _policy_arrays(self.image_aug, self.bev_aug)
-            draw_kernel(np.uint64(0), np.uint64(0), np.zeros(1, np.uint64), np.full((1, 1, 2), 16, np.int64), image,
-                        bev, np.empty((1, 7)), np.empty((1, 1), np.int64), np.empty((1, 4)), np.empty(1, np.bool_))
+            _online_kernels().draw_kernel(np.uint64(0), np.uint64(0), np.zeros(1, np.uint64),
+                                          np.full((1, 1, 2), 16, np.int64), image, bev, np.empty((1, 7)),
+                                          np.empty((1, 1), np.int64), np.empty((1, 4)), np.empty(1, np.bool_))
 
     def batch(self, samples: Sequence[Any], indices: Sequence[int], epoch: int = 0,
               points: Sequence[Any] | None = None, *, empty: Callable[..., np.ndarray] = np.empty,
@@ -708,8 +703,10 @@ def _kernel_constants(config: DepthConfig, size: tuple[int, int]) -> tuple[tuple
     return (out_h, out_w), scalars, _discretize_constants(config)
 
 
+@functools.lru_cache(maxsize=16)
 def _policy_arrays(image_aug: ImageAugConfig, bev_aug: BEVAugConfig | None) -> tuple[np.ndarray, np.ndarray]:
-    """``_kernels.online.draw_kernel``'s (11,) image and (7,) BEV parameter arrays of two policies."""
+    """``_kernels.online.draw_kernel``'s (11,) image and (7,) BEV parameter arrays of two policies
+    (memoised: the configs are frozen and hashable, and a batch's hot path asks for them)."""
     image = np.array([*image_aug.final_dim, *image_aug.resize_lim, *image_aug.bot_pct_lim, *image_aug.rot_lim,
                       image_aug.rand_flip, image_aug.resize_mode == "offset", image_aug.per_camera], np.float64)
     if bev_aug is None:
